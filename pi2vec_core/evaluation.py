@@ -1,0 +1,368 @@
+"""Performance prediction and its evaluation: regression, metrics, cross-validation, BEST-φ.
+
+Metrics are computed on each held-out fold and normalised by the return range of the whole
+policy set (max V − min V), following the π2vec paper (§4, Appendix "Metrics"):
+
+- NMAE      = mean_i |V_i − V̂_i| / range
+- regret@1  = (max_i V_i − V_j*) / range, j* = argmax_i V̂_i (ties: mean V over the tied j*)
+- Spearman ρ between V and V̂ on the fold (NaN for a fold of one; 0 when either is constant)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+from sklearn.linear_model import LinearRegression, Ridge
+from sklearn.model_selection import KFold
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
+
+from pi2vec_core.validation import check_finite, check_rank
+
+METRICS = ("nmae", "spearman", "regret_at_1")
+
+
+@dataclass(frozen=True)
+class RegressionConfig:
+    """Linear regressor from a representation to returns.
+
+    Attributes:
+      alpha: L2 penalty (ridge); 0 gives ordinary least squares.
+      standardize: scale each representation dimension to unit variance first.
+    """
+
+    alpha: float = 1.0
+    standardize: bool = False
+
+    def __post_init__(self) -> None:
+        if self.alpha < 0:
+            raise ValueError(f"RegressionConfig.alpha={self.alpha}: must be >= 0")
+
+
+@dataclass(frozen=True)
+class MetricSummary:
+    """Mean of a per-fold metric with a 95% Student-t interval over the folds that define it."""
+
+    mean: float
+    low: float
+    high: float
+    folds: int
+
+    @property
+    def half_width(self) -> float:
+        return (self.high - self.low) / 2
+
+
+@dataclass(frozen=True)
+class CVResult:
+    """Cross-validated metrics of one representation.
+
+    Attributes:
+      per_fold: metric name -> [F] value on each held-out fold (F = folds × repeats).
+      summary: metric name -> MetricSummary.
+      predictions: [R, P] out-of-fold prediction of every policy, per repeat.
+      chosen: for BEST-φ, the representation picked in each outer fold; else empty.
+    """
+
+    per_fold: Mapping[str, np.ndarray]
+    summary: Mapping[str, MetricSummary]
+    predictions: np.ndarray
+    chosen: tuple[str, ...] = ()
+
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def _value_range(values: np.ndarray) -> float:
+    spread = float(values.max() - values.min())
+    if spread <= 0:
+        raise ValueError("every policy has the same value: there is nothing to rank or normalise by")
+    return spread
+
+
+def nmae(values: np.ndarray, predictions: np.ndarray, value_range: float) -> float:
+    """Normalised mean absolute error: mean |V − V̂| / value_range."""
+    _check_pair(values, predictions)
+    return float(np.mean(np.abs(values - predictions)) / value_range)
+
+
+def regret_at_1(values: np.ndarray, predictions: np.ndarray, value_range: float) -> float:
+    """(best true value − true value of the predicted best) / value_range.
+
+    When several policies share the top prediction, the expected regret of picking one of
+    them at random is returned.
+    """
+    _check_pair(values, predictions)
+    top = predictions == predictions.max()
+    return float((values.max() - values[top].mean()) / value_range)
+
+
+def spearman(values: np.ndarray, predictions: np.ndarray) -> float:
+    """Spearman rank correlation (ties get average ranks).
+
+    NaN with fewer than two policies (undefined); 0.0 when either side is constant (no
+    ranking information).
+    """
+    _check_pair(values, predictions)
+    if len(values) < 2:
+        return float("nan")
+    if np.ptp(values) == 0 or np.ptp(predictions) == 0:
+        return 0.0
+    return float(stats.spearmanr(values, predictions).statistic)
+
+
+def fold_metrics(values: np.ndarray, predictions: np.ndarray, value_range: float) -> dict[str, float]:
+    """All three metrics on one held-out fold."""
+    return {
+        "nmae": nmae(values, predictions, value_range),
+        "spearman": spearman(values, predictions),
+        "regret_at_1": regret_at_1(values, predictions, value_range),
+    }
+
+
+def summarise(per_fold: np.ndarray) -> MetricSummary:
+    """Mean and 95% t-interval of the finite entries of ``per_fold``."""
+    finite = per_fold[np.isfinite(per_fold)]
+    if len(finite) == 0:
+        return MetricSummary(float("nan"), float("nan"), float("nan"), 0)
+    mean = float(finite.mean())
+    if len(finite) == 1:
+        return MetricSummary(mean, float("nan"), float("nan"), 1)
+    half = float(stats.t.ppf(0.975, len(finite) - 1) * finite.std(ddof=1) / np.sqrt(len(finite)))
+    return MetricSummary(mean, mean - half, mean + half, len(finite))
+
+
+def _check_pair(values: np.ndarray, predictions: np.ndarray) -> None:
+    check_rank("values", values, 1)
+    check_rank("predictions", predictions, 1)
+    if len(values) != len(predictions):
+        raise ValueError(f"values ({len(values)}) and predictions ({len(predictions)}) must have equal length")
+    if len(values) == 0:
+        raise ValueError("values is empty: a metric needs at least one policy")
+    check_finite("values", values)
+    check_finite("predictions", predictions)
+
+
+# ----------------------------------------------------------------------------- regression
+
+
+def fit_regressor(representations: np.ndarray, values: np.ndarray, config: RegressionConfig = RegressionConfig()):
+    """A fitted scikit-learn linear model V ≈ f(representation)."""
+    model = Ridge(alpha=config.alpha) if config.alpha > 0 else LinearRegression()
+    if config.standardize:
+        model = make_pipeline(StandardScaler(), model)
+    return model.fit(representations, values)
+
+
+def predict_returns(
+    train_representations: np.ndarray,
+    train_values: np.ndarray,
+    new_representations: np.ndarray,
+    config: RegressionConfig = RegressionConfig(),
+) -> np.ndarray:
+    """Fit on policies with measured returns, predict the returns of new ones.
+
+    Args:
+      train_representations: [P, D] of measured policies.
+      train_values: [P] their returns.
+      new_representations: [Q, D] of unmeasured policies.
+
+    Returns:
+      [Q] predicted returns.
+    """
+    _check_training_set(train_representations, train_values, min_policies=2)
+    check_rank("new_representations", new_representations, 2)
+    check_finite("new_representations", new_representations)
+    if new_representations.shape[1] != train_representations.shape[1]:
+        raise ValueError(
+            f"new_representations has width {new_representations.shape[1]}, "
+            f"the training set {train_representations.shape[1]}: use the same representation for both"
+        )
+    if len(new_representations) == 0:
+        return np.zeros(0)
+    return fit_regressor(train_representations, train_values, config).predict(new_representations)
+
+
+def _check_training_set(representations: np.ndarray, values: np.ndarray, min_policies: int) -> None:
+    check_rank("representations", representations, 2)
+    check_rank("values", values, 1)
+    if len(representations) != len(values):
+        raise ValueError(
+            f"representations has {len(representations)} policies but values has {len(values)}: one value per policy"
+        )
+    if len(values) < min_policies:
+        raise ValueError(f"{len(values)} policies given; at least {min_policies} are needed")
+    check_finite("representations", representations)
+    check_finite("values", values)
+
+
+# ----------------------------------------------------------------------------- cross-validation
+
+
+def cv_splits(num_policies: int, folds: int, repeats: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, test) index pairs: ``repeats`` shuffled K-fold partitions, seeded ``seed + r``."""
+    if folds < 2:
+        raise ValueError(f"folds={folds}: cross-validation needs at least 2 folds")
+    if repeats < 1:
+        raise ValueError(f"repeats={repeats}: must be at least 1")
+    if num_policies < folds:
+        raise ValueError(
+            f"{num_policies} policies cannot be split into {folds} folds: lower folds to at most {num_policies} or add policies"
+        )
+    splits = []
+    for repeat in range(repeats):
+        splitter = KFold(n_splits=folds, shuffle=True, random_state=seed + repeat)
+        splits.extend(splitter.split(np.arange(num_policies)))
+    return splits
+
+
+def _collect(values, splits, folds, predict_fold, chosen=()) -> CVResult:
+    value_range = _value_range(values)
+    repeats = len(splits) // folds
+    predictions = np.full((repeats, len(values)), np.nan)
+    per_fold = {name: [] for name in METRICS}
+    for i, (train, test) in enumerate(splits):
+        fold_prediction = predict_fold(train, test)
+        predictions[i // folds, test] = fold_prediction
+        for name, value in fold_metrics(values[test], fold_prediction, value_range).items():
+            per_fold[name].append(value)
+    arrays = {name: np.asarray(v, dtype=float) for name, v in per_fold.items()}
+    return CVResult(arrays, {name: summarise(a) for name, a in arrays.items()}, predictions, tuple(chosen))
+
+
+def cross_validate(
+    representations: np.ndarray,
+    values: np.ndarray,
+    folds: int = 3,
+    repeats: int = 1,
+    seed: int = 0,
+    regression: RegressionConfig = RegressionConfig(),
+) -> CVResult:
+    """K-fold cross-validated prediction of returns from a representation.
+
+    Args:
+      representations: [P, D] one vector per policy (Ψ, actions, ...).
+      values: [P] measured returns.
+      folds: K (paper: 3).
+      repeats: independent shuffled partitions.
+      seed: partition seed (the same seed gives the same folds for every representation).
+      regression: the linear model.
+
+    Returns:
+      CVResult with per-fold NMAE, Spearman ρ and regret@1 and their means with 95% intervals.
+    """
+    _check_training_set(representations, values, min_policies=2)
+    splits = cv_splits(len(values), folds, repeats, seed)
+
+    def predict_fold(train, test):
+        return fit_regressor(representations[train], values[train], regression).predict(representations[test])
+
+    return _collect(values, splits, folds, predict_fold)
+
+
+def score_predictions(
+    predictions: np.ndarray, values: np.ndarray, folds: int = 3, repeats: int = 1, seed: int = 0
+) -> CVResult:
+    """Fold metrics of fixed value estimates (an OPE method such as FQE: nothing is fitted).
+
+    Uses the same folds as ``cross_validate`` with the same arguments, so the numbers are
+    comparable.
+    """
+    _check_pair(values, predictions)
+    splits = cv_splits(len(values), folds, repeats, seed)
+    return _collect(values, splits, folds, lambda train, test: predictions[test])
+
+
+def best_phi_cross_validate(
+    representations: Mapping[str, np.ndarray],
+    values: np.ndarray,
+    folds: int = 3,
+    repeats: int = 1,
+    seed: int = 0,
+    regression: RegressionConfig = RegressionConfig(),
+    inner_folds: int = 3,
+) -> CVResult:
+    """BEST-φ: per outer fold, pick the representation with the best inner-CV regret@1.
+
+    The choice uses only the outer training policies (inner K-fold on them; ties broken by
+    higher Spearman, then by name), so the held-out fold never informs it.
+
+    Args:
+      representations: name -> [P, D_name], the candidates (e.g. one Ψ per encoder).
+      values: [P] returns.
+      inner_folds: folds of the inner cross-validation (capped by the training-set size).
+
+    Returns:
+      CVResult; ``chosen`` lists the representation used in each outer fold.
+    """
+    if not representations:
+        raise ValueError("representations is empty: BEST-φ needs at least one candidate")
+    for name, rep in representations.items():
+        try:
+            _check_training_set(rep, values, min_policies=2)
+        except ValueError as error:
+            raise ValueError(f"representation {name!r}: {error}") from None
+    splits = cv_splits(len(values), folds, repeats, seed)
+    names = sorted(representations)
+    chosen: list[str] = []
+
+    def predict_fold(train, test):
+        k = min(inner_folds, len(train))
+        inner_values = values[train]
+        best_key, best_name = None, None
+        for name in names:
+            if k < 2 or np.ptp(inner_values) == 0:
+                key = (0.0, 0.0)
+            else:
+                inner = cross_validate(representations[name][train], inner_values, k, 1, seed, regression)
+                key = (inner.summary["regret_at_1"].mean, -np.nan_to_num(inner.summary["spearman"].mean))
+            if best_key is None or key < best_key:
+                best_key, best_name = key, name
+        chosen.append(best_name)
+        rep = representations[best_name]
+        return fit_regressor(rep[train], values[train], regression).predict(rep[test])
+
+    result = _collect(values, splits, folds, predict_fold)
+    return dataclasses.replace(result, chosen=tuple(chosen))
+
+
+# ----------------------------------------------------------------------------- fully offline
+
+
+def fit_reward_weights(cumulants: np.ndarray, rewards: np.ndarray, alpha: float = 1e-3) -> tuple[np.ndarray, float]:
+    """Fit r ≈ ⟨c, w⟩ + b on the dataset (c: the transition features ψ was trained on).
+
+    Args:
+      cumulants: [T, N] transition features of the dataset.
+      rewards: [T] rewards.
+      alpha: ridge penalty.
+
+    Returns:
+      (w [N], b).
+    """
+    _check_training_set(cumulants, rewards, min_policies=1)
+    model = Ridge(alpha=alpha).fit(cumulants, rewards)
+    return model.coef_.astype(np.float64), float(model.intercept_)
+
+
+def offline_values(psi: np.ndarray, weights: np.ndarray, intercept: float, gamma: float) -> np.ndarray:
+    """Fully-offline value estimate V̂ = ⟨Ψ, w⟩ + b/(1−γ), no measured return needed.
+
+    Args:
+      psi: [P, N] policy representations Ψ.
+      weights: [N] from ``fit_reward_weights``.
+      intercept: b from ``fit_reward_weights`` (a constant reward of b is worth b/(1−γ)).
+      gamma: the discount ψ was trained with.
+
+    Returns:
+      [P] estimated discounted values.
+    """
+    check_rank("psi", psi, 2)
+    check_rank("weights", weights, 1)
+    if psi.shape[1] != len(weights):
+        raise ValueError(f"psi has {psi.shape[1]} features but weights has {len(weights)}: fit both on the same φ")
+    return psi @ weights + intercept / (1.0 - gamma)

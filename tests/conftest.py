@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+
+
+class FiniteMDP:
+    """A small stochastic MDP with one-hot states/actions and closed-form successor features.
+
+    ψ_π = (I − γ P_π)⁻¹ φ̄ with P_π[s] = P(·|s, π(s)) and φ̄ = P_π φ, computed from the
+    empirical transition counts of the sampled dataset (the fixed point FQE converges to).
+    """
+
+    def __init__(self, seed=0, states=6, actions=2, features=3, policies=3, repeats=200, gamma=0.9):
+        rng = np.random.default_rng(seed)
+        self.S, self.A, self.gamma = states, actions, gamma
+        transition = rng.dirichlet(np.full(states, 0.5), size=(states, actions))
+        self.phi = rng.uniform(-1, 1, size=(states, features)).astype(np.float32)
+        self.rewards = rng.uniform(0, 1, size=states).astype(np.float32)  # r(s') for scalar FQE
+        self.policies = rng.integers(0, actions, size=(policies, states))
+        self.s = np.repeat(np.arange(states), actions * repeats)
+        self.a = np.tile(np.repeat(np.arange(actions), repeats), states)
+        self.s_next = np.array([rng.choice(states, p=transition[s, a]) for s, a in zip(self.s, self.a)])
+        counts = np.zeros((states, actions, states))
+        np.add.at(counts, (self.s, self.a, self.s_next), 1)
+        self.empirical = counts / counts.sum(-1, keepdims=True)
+        self.eye_s = np.eye(states, dtype=np.float32)
+        self.eye_a = np.eye(actions, dtype=np.float32)
+
+    def closed_form(self, policy, per_state):
+        p_pi = self.empirical[np.arange(self.S), policy]
+        return np.linalg.solve(np.eye(self.S) - self.gamma * p_pi, p_pi @ per_state)
+
+    def true_psi(self):
+        return np.stack([self.closed_form(p, self.phi) for p in self.policies])
+
+    def true_values(self):
+        return np.stack([self.closed_form(p, self.rewards) for p in self.policies])
+
+    def next_actions(self):
+        return np.stack([self.eye_a[p[self.s_next]] for p in self.policies])
+
+    def actions_on_states(self):
+        return np.stack([self.eye_a[p] for p in self.policies])
+
+    @property
+    def scale(self):
+        """Largest |ψ| any feature can reach: max |φ| / (1 − γ)."""
+        return float(np.abs(self.phi).max() / (1 - self.gamma))
+
+
+@pytest.fixture(scope="session")
+def mdp():
+    return FiniteMDP()
