@@ -25,13 +25,16 @@ def test_core_source_has_no_forbidden_imports():
     assert not offenders, offenders
 
 
-def test_importing_every_core_module_loads_no_forbidden_package():
+def test_every_core_module_imports_with_the_forbidden_packages_unavailable():
+    # sys.modules[name] = None makes any import of it fail; third-party libraries that use
+    # pyarrow optionally (pandas via scikit-learn) then do without, and our code must too.
     modules = [f"pi2vec_core.{m.name}" for m in pkgutil.iter_modules([str(CORE)])]
     code = (
         "import importlib, sys\n"
+        f"for p in {FORBIDDEN!r}: sys.modules[p] = None\n"
         f"for m in {modules!r}: importlib.import_module(m)\n"
-        f"print(sorted(p for p in {FORBIDDEN!r} if p in sys.modules))\n"
+        "print('imported', len(sys.modules))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
-    assert len(modules) >= 6
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert len(modules) >= 10

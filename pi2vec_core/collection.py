@@ -1,0 +1,199 @@
+"""Offline data and ground truth in Metaworld: demonstrations, rollouts.
+
+Episode layout (RLDS-style): an episode of T transitions has T + 1 rows. Row t holds the
+state s_t, the action a_t taken there, the reward r_t of the transition s_t -> s_{t+1}, and
+whether s_t is a success state. The last row (``is_last``) holds s_T with a zero action and
+reward; in Metaworld it is a truncation (``is_terminal`` False), so ψ bootstraps from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from pi2vec_core.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """The offline dataset D: scripted-expert demonstrations with action noise.
+
+    Attributes:
+      tasks: Metaworld v3 task names.
+      episodes_per_task: demonstrations per task.
+      horizon: transitions per episode (at most 500).
+      cameras: views rendered at every state (empty: no images).
+      resolution: image side in pixels.
+      action_noise: std of the Gaussian added to the expert's action (coverage beyond the expert).
+      seed: base seed of episode seeds and noise.
+    """
+
+    tasks: tuple[str, ...] = ("assembly-v3",)
+    episodes_per_task: int = 10
+    horizon: int = MAX_EPISODE_STEPS
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS
+    resolution: int = 224
+    action_noise: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.tasks:
+            raise ValueError("DatasetConfig.tasks is empty: name at least one Metaworld task")
+        for task in self.tasks:
+            check_task(task)
+        if self.episodes_per_task < 1:
+            raise ValueError(f"DatasetConfig.episodes_per_task={self.episodes_per_task}: must be at least 1")
+        if not 1 <= self.horizon <= MAX_EPISODE_STEPS:
+            raise ValueError(f"DatasetConfig.horizon={self.horizon}: must be in 1..{MAX_EPISODE_STEPS}")
+        if self.action_noise < 0:
+            raise ValueError(f"DatasetConfig.action_noise={self.action_noise}: must be >= 0")
+        if self.resolution < 8:
+            raise ValueError(f"DatasetConfig.resolution={self.resolution}: must be at least 8 pixels")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @property
+    def key(self) -> str:
+        """Content key: sha256 of the canonical JSON of the config."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One trajectory as arrays of T + 1 rows (see the module doc).
+
+    Attributes:
+      task, episode, seed: which task, its global episode index, its reset seed.
+      observations: [T+1, 39] float32.
+      actions: [T+1, 4] float32 (last row zero).
+      rewards: [T+1] float32 (last row zero).
+      successes: [T+1] bool, s_t is a success state.
+      views: camera -> [T+1, H, W, 3] uint8 (empty without cameras).
+    """
+
+    task: str
+    episode: int
+    seed: int
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    successes: np.ndarray
+    views: dict[str, np.ndarray]
+
+    @property
+    def transitions(self) -> int:
+        return len(self.observations) - 1
+
+
+def episode_seed(base_seed: int, task_index: int, episode: int) -> int:
+    """Reset seed of an episode: distinct per (seed, task, episode), stable across runs."""
+    return int(np.random.SeedSequence([base_seed, task_index, episode]).generate_state(1)[0])
+
+
+def run_episode(
+    env: MetaworldEnv,
+    act: Callable[[np.ndarray], np.ndarray],
+    seed: int,
+    horizon: int,
+    render: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[np.ndarray]]]:
+    """Roll ``act`` (one observation [39] -> action [4]) for ``horizon`` steps from ``reset(seed)``."""
+    observation = env.reset(seed)
+    observations, actions, rewards, successes, frames = [observation], [], [], [False], []
+    if render:
+        frames.append(env.render())
+    for _ in range(horizon):
+        action = np.clip(np.asarray(act(observation), dtype=np.float32).reshape(ACTION_DIM), -1.0, 1.0)
+        observation, reward, success, truncated = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        observations.append(observation)
+        successes.append(success)
+        if render:
+            frames.append(env.render())
+        if truncated:
+            break
+    actions.append(np.zeros(ACTION_DIM, np.float32))
+    rewards.append(0.0)
+    return (
+        np.stack(observations).astype(np.float32),
+        np.stack(actions).astype(np.float32),
+        np.asarray(rewards, np.float32),
+        np.asarray(successes, bool),
+        frames,
+    )
+
+
+def collect_demonstrations(config: DatasetConfig, progress: Callable[[int, int], None] | None = None) -> Iterator[Episode]:
+    """Yield the dataset's episodes, task by task: the scripted expert plus seeded noise."""
+    total = len(config.tasks) * config.episodes_per_task
+    done = 0
+    render = bool(config.cameras)
+    for task_index, task in enumerate(config.tasks):
+        env = MetaworldEnv(
+            EnvConfig(task, config.cameras or DEFAULT_CAMERAS, config.resolution, max_episode_steps=config.horizon),
+            render=render,
+        )
+        expert = scripted_expert(task)
+        try:
+            for index in range(config.episodes_per_task):
+                seed = episode_seed(config.seed, task_index, index)
+                rng = np.random.default_rng(seed)
+
+                def act(observation, rng=rng):
+                    action = expert.get_action(observation.astype(np.float64))
+                    return action + config.action_noise * rng.standard_normal(ACTION_DIM)
+
+                obs, actions, rewards, successes, frames = run_episode(env, act, seed, config.horizon, render)
+                views = {}
+                if render:
+                    views = {camera: np.stack([f[i] for f in frames]) for i, camera in enumerate(config.cameras)}
+                yield Episode(task, done, seed, obs, actions, rewards, successes, views)
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+        finally:
+            env.close()
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """Ground truth of one policy on one task.
+
+    Attributes:
+      mean_return: mean undiscounted episode return.
+      stderr: standard error of that mean (0 for one episode).
+      success_rate: fraction of episodes that reached success at any step.
+      returns: [K] each episode's return.
+    """
+
+    mean_return: float
+    stderr: float
+    success_rate: float
+    returns: tuple[float, ...]
+
+
+def rollout(policy, task: str, episodes: int, seed: int, max_episode_steps: int = MAX_EPISODE_STEPS) -> RolloutResult:
+    """Run ``policy`` (``act([B, 39]) -> [B, 4]``) for ``episodes`` seeded episodes, no rendering."""
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes}: a rollout needs at least one episode")
+    env = MetaworldEnv(EnvConfig(task, max_episode_steps=max_episode_steps), render=False)
+    returns, successes = [], []
+    try:
+        for index in range(episodes):
+            _, _, rewards, success, _ = run_episode(
+                env, lambda o: policy.act(o[None])[0], episode_seed(seed, 10_000, index), max_episode_steps, False
+            )
+            returns.append(float(rewards.sum()))
+            successes.append(bool(success.any()))
+    finally:
+        env.close()
+    values = np.asarray(returns)
+    stderr = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
+    return RolloutResult(float(values.mean()), stderr, float(np.mean(successes)), tuple(returns))
