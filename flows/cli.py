@@ -17,7 +17,7 @@ from pi2vec_core.policies import load_policy
 from pi2vec_core.reporting import markdown_table
 from pi2vec_core.zoo import ZooConfig, make_zoo
 from storage.datasets import read_manifest, write_dataset
-from storage.zoo import read_zoo, write_zoo
+from storage.zoo import read_zoo, write_zoo, zoo_directory
 
 # Metaworld's experts warn on every clipped action; TorchScript is our documented checkpoint format.
 warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
@@ -101,7 +101,7 @@ def metaworld(
     path = write_dataset(store, dataset_config, progress=lambda done, total: typer.echo(f"  collected episode {done}/{total}"))
     manifest = read_manifest(path)
     typer.echo(f"dataset {path}: {manifest['episodes']} episodes, {manifest['rows']} states, views {list(dataset_config.cameras)}")
-    zoo_dir = store / "zoo" / task
+    zoo_dir = zoo_directory(store, zoo_config)
     if not (zoo_dir / "zoo.json").is_file():
         typer.echo(f"training the zoo ({zoo_config.size} policies) ...")
         write_zoo(zoo_dir, make_zoo(zoo_config), zoo_config.to_dict())

@@ -58,6 +58,10 @@ class DatasetConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, values: dict) -> "DatasetConfig":
+        return cls(**{**values, "tasks": tuple(values["tasks"]), "cameras": tuple(values["cameras"])})
+
     @property
     def key(self) -> str:
         """Content key: sha256 of the canonical JSON of the config."""

@@ -12,8 +12,10 @@ Facts this relies on (Metaworld 3.1.1, checked on our machines; see DESIGN.md):
 from __future__ import annotations
 
 import ctypes.util
+import functools
 import os
 import sys
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,12 +145,22 @@ class MultiViewRenderer:
         self._renderer.close()
 
 
+_BENCHMARK_LOCK = threading.Lock()
+
+
+@functools.cache
+def _single_task_benchmark(task: str):
+    # MT1 draws its goals from numpy's global RNG: not thread-safe, so build each once, locked.
+    with _BENCHMARK_LOCK:
+        return metaworld.MT1(task, seed=0)
+
+
 class MetaworldEnv:
     """A seeded single-task Metaworld environment (observation 39-d, action 4-d in [-1, 1])."""
 
     def __init__(self, config: EnvConfig, render: bool = False):
         self.config = config
-        benchmark = metaworld.MT1(config.task, seed=0)
+        benchmark = _single_task_benchmark(config.task)
         self._env = benchmark.train_classes[config.task]()
         self._env.set_task(benchmark.train_tasks[0])
         # Object and goal positions drawn from the env's own seeded generator (see module doc).

@@ -277,6 +277,32 @@ def score_predictions(
     return _collect(values, splits, folds, lambda train, test: predictions[test])
 
 
+def select_representation(
+    representations: Mapping[str, np.ndarray],
+    values: np.ndarray,
+    folds: int = 3,
+    seed: int = 0,
+    regression: RegressionConfig = RegressionConfig(),
+) -> str:
+    """The candidate with the lowest K-fold regret@1 on these policies (ties: higher ρ, then name).
+
+    With too few policies or values all equal there is nothing to compare: the first name wins.
+    """
+    if not representations:
+        raise ValueError("representations is empty: there is nothing to select from")
+    names = sorted(representations)
+    k = min(folds, len(values))
+    if k < 2 or np.ptp(values) == 0:
+        return names[0]
+    best_key, best_name = None, names[0]
+    for name in names:
+        inner = cross_validate(representations[name], values, k, 1, seed, regression)
+        key = (inner.summary["regret_at_1"].mean, -np.nan_to_num(inner.summary["spearman"].mean))
+        if best_key is None or key < best_key:
+            best_key, best_name = key, name
+    return best_name
+
+
 def best_phi_cross_validate(
     representations: Mapping[str, np.ndarray],
     values: np.ndarray,
@@ -307,23 +333,14 @@ def best_phi_cross_validate(
         except ValueError as error:
             raise ValueError(f"representation {name!r}: {error}") from None
     splits = cv_splits(len(values), folds, repeats, seed)
-    names = sorted(representations)
     chosen: list[str] = []
 
     def predict_fold(train, test):
-        k = min(inner_folds, len(train))
-        inner_values = values[train]
-        best_key, best_name = None, None
-        for name in names:
-            if k < 2 or np.ptp(inner_values) == 0:
-                key = (0.0, 0.0)
-            else:
-                inner = cross_validate(representations[name][train], inner_values, k, 1, seed, regression)
-                key = (inner.summary["regret_at_1"].mean, -np.nan_to_num(inner.summary["spearman"].mean))
-            if best_key is None or key < best_key:
-                best_key, best_name = key, name
-        chosen.append(best_name)
-        rep = representations[best_name]
+        name = select_representation(
+            {n: r[train] for n, r in representations.items()}, values[train], inner_folds, seed, regression
+        )
+        chosen.append(name)
+        rep = representations[name]
         return fit_regressor(rep[train], values[train], regression).predict(rep[test])
 
     result = _collect(values, splits, folds, predict_fold)

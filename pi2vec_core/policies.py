@@ -151,7 +151,7 @@ class ExpertPolicy:
     def __init__(self, spec: ExpertSpec):
         self.spec = spec
         self.name = spec.canonical()
-        self.identity = hashlib.sha256(spec.canonical().encode()).hexdigest()
+        self.identity = policy_identity(spec.canonical())
         self._expert = scripted_expert(spec.task)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
@@ -164,6 +164,16 @@ class ExpertPolicy:
     def _noise(self, observation: np.ndarray) -> np.ndarray:
         digest = hashlib.blake2b(observation.tobytes(), digest_size=8, key=str(self.spec.seed).encode()).digest()
         return np.random.default_rng(int.from_bytes(digest, "little")).standard_normal(ACTION_DIM)
+
+
+def policy_identity(reference: str | Path) -> str:
+    """sha256 of a checkpoint's bytes, or of an expert spec's canonical form (no loading)."""
+    if isinstance(reference, str) and reference.startswith(EXPERT_PREFIX):
+        return hashlib.sha256(ExpertSpec.parse(reference).canonical().encode()).hexdigest()
+    path = Path(reference)
+    if not path.is_file():
+        raise FileNotFoundError(f"policy checkpoint {str(path)!r} does not exist: check the path")
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def load_policy(reference: str | Path) -> Policy:

@@ -95,6 +95,12 @@ class ZooConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, values: dict) -> "ZooConfig":
+        runs = tuple(BCRun(r["episodes"], r["seed"], tuple(r["checkpoints"])) for r in values["bc_runs"])
+        return cls(**{**values, "bc_runs": runs, "expert_noise": tuple(values["expert_noise"]),
+                      "hidden": tuple(values["hidden"])})
+
 
 @dataclass(frozen=True)
 class ZooMember:

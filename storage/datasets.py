@@ -192,3 +192,13 @@ def read_images(path: str | Path, camera: str, rows: np.ndarray | None = None) -
     if rows is not None:
         column = column.take(pa.array(np.asarray(rows, dtype=np.int64)))
     return np.stack([decode_png(v.as_py()) for v in column])
+
+
+def iter_image_batches(path: str | Path, camera: str, batch_size: int):
+    """Yield decoded uint8 [b, H, W, 3] batches of one view, in row order."""
+    file = Path(path) / "images" / f"{camera}.parquet"
+    if not file.is_file():
+        raise FileNotFoundError(f"{file} does not exist: the dataset has no camera {camera!r}")
+    column = pq.read_table(file, columns=["png"]).column("png").combine_chunks()
+    for start in range(0, len(column), batch_size):
+        yield np.stack([decode_png(v.as_py()) for v in column.slice(start, batch_size)])

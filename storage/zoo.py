@@ -14,8 +14,8 @@ from pathlib import Path
 
 import torch
 
-from pi2vec_core.zoo import ZooMember
-from storage.files import atomic_file, write_json
+from pi2vec_core.zoo import ZooConfig, ZooMember
+from storage.files import atomic_file, sha256_json, write_json
 
 INDEX = "zoo.json"
 
@@ -27,6 +27,11 @@ class StoredPolicy:
     name: str
     reference: str
     metadata: dict
+
+
+def zoo_directory(store: str | Path, config: ZooConfig) -> Path:
+    """``<store>/zoo/<task>-<config hash>``: a different recipe never overwrites another zoo."""
+    return Path(store) / "zoo" / f"{config.task}-{sha256_json(config.to_dict())[:12]}"
 
 
 def write_zoo(directory: str | Path, members: list[ZooMember], config: dict) -> list[StoredPolicy]:

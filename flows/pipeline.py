@@ -1,0 +1,275 @@
+"""The pi2vec pipeline: per-stage sub-flows composing cached tasks. No math here.
+
+    domain      collect the dataset, make the zoo
+    policies    register, measure ground truth (zoo), act on the dataset (every policy)
+    features    encode each view with each encoder, sum views and reduce
+    training    ψ per (policy, encoder, variant) and FQE per policy, fanned out
+    catalog     Ψ, Actions and FQE into DuckDB
+    evaluation  cross-validated metrics, ranking of unmeasured checkpoints, report
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+from prefect import flow
+from prefect.futures import PrefectFuture
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from pi2vec_core.pipeline_config import PipelineConfig, encoder_label, load_config
+from pi2vec_core.policies import policy_identity
+from storage.catalog import Catalog
+from storage.files import sha256_json
+from tasks.common import in_store
+from tasks.data import build_zoo, collect_dataset, measure_return
+from tasks.evaluate import evaluate
+from tasks.features import STATE_VIEW, encode_view, prepare_features
+from tasks.policy import act, aggregate, record_outcome, register_policy, train_fqe, train_psi
+from tasks.report import report
+
+
+@dataclass
+class Ledger:
+    """What each task did in this run: task name -> Counter of final state names (Completed, Cached, Failed)."""
+
+    states: dict[str, Counter] = field(default_factory=lambda: defaultdict(Counter))
+
+    def settle(self, futures: dict) -> dict:
+        """Wait for ``futures`` (key -> future); return key -> result, or the exception of a failed one."""
+        out = {}
+        for key, future in futures.items():
+            future.wait()
+            state = future.state
+            self.states[_task_name(future)][state.name] += 1
+            try:
+                out[key] = future.result()
+            except Exception as error:  # one bad policy must not stop the others
+                out[key] = error
+        return out
+
+    def summary(self) -> dict[str, dict[str, int]]:
+        return {name: dict(counter) for name, counter in sorted(self.states.items())}
+
+    def merge(self, other: dict[str, dict[str, int]]) -> None:
+        for name, counts in other.items():
+            self.states[name].update(counts)
+
+
+def _task_name(future: PrefectFuture) -> str:
+    return getattr(future, "_task_name", None) or future.task_run_id.hex
+
+
+def submit(ledger: Ledger, task, results_store: str, refresh: bool, **kwargs) -> PrefectFuture:
+    """Submit a cached task whose results live in ``results_store``."""
+    future = in_store(task, results_store).with_options(refresh_cache=refresh).submit(**kwargs)
+    future._task_name = task.name
+    return future
+
+
+def new_run_id() -> str:
+    return f"{datetime.now():%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
+
+
+def default_task_runner():
+    return ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2)
+
+
+@flow(name="domain", validate_parameters=False)
+def domain_stage(store: str, config: PipelineConfig, refresh: bool) -> tuple:
+    ledger = Ledger()
+    dataset = submit(ledger, collect_dataset, store, refresh, store=store, dataset=config.dataset.to_dict())
+    zoo = submit(ledger, build_zoo, store, refresh, store=store, zoo=config.zoo.to_dict())
+    results = ledger.settle({"dataset": dataset, "zoo": zoo})
+    for key, value in results.items():
+        if isinstance(value, Exception):
+            raise value
+    members = [{**m, "kind": m["metadata"].get("kind", "zoo"), "measure": True} for m in results["zoo"]]
+    for checkpoint in config.checkpoints:
+        members.append({"name": Path(checkpoint).stem if not checkpoint.startswith("expert:") else checkpoint,
+                        "reference": checkpoint, "metadata": {}, "kind": "checkpoint", "measure": False})
+    return results["dataset"], members, ledger.summary()
+
+
+@flow(name="policies", validate_parameters=False)
+def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: list[dict], refresh: bool,
+                   ) -> tuple:
+    """Register every policy, measure the zoo's returns, act on the dataset; report failures per policy."""
+    ledger = Ledger()
+    policies, failures = [], {}
+    for member in members:
+        try:
+            policy_id = policy_identity(member["reference"])
+        except (FileNotFoundError, ValueError) as error:
+            failures[member["name"]] = str(error)
+            continue
+        policies.append({**member, "policy_id": policy_id, "task": config.zoo.task})
+    for policy in policies:
+        register_policy.submit(store=store, policy=policy).wait()
+    gt = config.ground_truth
+    measures = {
+        p["policy_id"]: submit(ledger, measure_return, store, refresh, reference=p["reference"], policy_id=p["policy_id"],
+                               env_task=config.zoo.task, episodes=gt.episodes, seed=gt.seed,
+                               max_episode_steps=gt.max_episode_steps)
+        for p in policies if p["measure"]
+    }
+    actions = {
+        p["policy_id"]: submit(ledger, act, store, refresh, store=store, reference=p["reference"], policy_id=p["policy_id"],
+                               dataset_path=dataset["path"], dataset_sha=dataset["sha"])
+        for p in policies
+    }
+    measured, acted = ledger.settle(measures), ledger.settle(actions)
+    ready = []
+    for policy in policies:
+        pid = policy["policy_id"]
+        error = acted[pid] if isinstance(acted[pid], Exception) else measured.get(pid) if isinstance(measured.get(pid), Exception) else None
+        measurement = measured.get(pid) if not isinstance(measured.get(pid), Exception) else None
+        record_outcome.submit(store=store, policy_id=pid, measurement=measurement,
+                              error=None if error is None else str(error)).wait()
+        if error is not None:
+            failures[policy["name"]] = str(error)
+            continue
+        policy["measured_return"] = measurement["mean_return"] if measurement else policy["metadata"].get("measured_return")
+        ready.append(policy)
+    return ready, {p["policy_id"]: acted[p["policy_id"]] for p in ready}, failures, ledger.summary()
+
+
+@flow(name="features", validate_parameters=False)
+def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: bool) -> tuple:
+    """label -> reduced φ file; one encode task per (encoder, view)."""
+    ledger = Ledger()
+    views = {}
+    for encoder in config.encoders:
+        label = encoder_label(encoder)
+        for view in ((STATE_VIEW,) if encoder.name == "state" else config.dataset.cameras):
+            views[(label, view)] = submit(ledger, encode_view, store, refresh, store=store, dataset_path=dataset["path"],
+                                          dataset_sha=dataset["sha"], encoder=encoder.to_dict(), view=view)
+    encoded = ledger.settle(views)
+    for key, value in encoded.items():
+        if isinstance(value, Exception):
+            raise value
+    prepared = {
+        encoder_label(e): submit(ledger, prepare_features, store, refresh, store=store, dataset_key=dataset["key"],
+                                 encoder=e.to_dict(),
+                                 views=[v for (label, _), v in encoded.items() if label == encoder_label(e)],
+                                 pca_components=config.features.pca_components)
+        for e in config.encoders
+    }
+    ready = ledger.settle(prepared)
+    for value in ready.values():
+        if isinstance(value, Exception):
+            raise value
+    return ready, ledger.summary()
+
+
+@flow(name="training", validate_parameters=False)
+def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[dict], actions: dict[str, dict],
+                   features: dict[str, dict], refresh: bool) -> tuple:
+    """ψ for every (policy, encoder, variant) and FQE per policy, bounded by the task runner's workers."""
+    ledger = Ledger()
+    successor, seed = config.successor.to_dict(), config.evaluation.canonical_seed
+    psi_futures, fqe_futures = {}, {}
+    for policy in policies:
+        pid = policy["policy_id"]
+        for label, phi in features.items():
+            for variant in config.features.variants:
+                psi_futures[(pid, f"{label}/{variant}")] = submit(
+                    ledger, train_psi, store, refresh, store=store, policy_id=pid, dataset_path=dataset["path"],
+                    dataset_sha=dataset["sha"], features=phi, actions=actions[pid], variant=variant,
+                    successor=successor, canonical_seed=seed)
+        if config.evaluation.fqe:
+            fqe_futures[pid] = submit(ledger, train_fqe, store, refresh, store=store, policy_id=pid,
+                                      dataset_path=dataset["path"], dataset_sha=dataset["sha"], actions=actions[pid],
+                                      successor=successor, canonical_seed=seed)
+    trained, fqe = ledger.settle(psi_futures), ledger.settle(fqe_futures)
+    out = {}
+    for policy in policies:
+        pid = policy["policy_id"]
+        errors = [v for (p, _), v in trained.items() if p == pid and isinstance(v, Exception)]
+        if isinstance(fqe.get(pid), Exception):
+            errors.append(fqe[pid])
+        out[pid] = {"psi": {label: v for (p, label), v in trained.items() if p == pid and not isinstance(v, Exception)},
+                    "fqe": fqe.get(pid) if not isinstance(fqe.get(pid), Exception) else None,
+                    "error": str(errors[0]) if errors else None}
+    return out, ledger.summary()
+
+
+@flow(name="catalog", validate_parameters=False)
+def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[dict], actions: dict[str, dict],
+                  trained: dict[str, dict], refresh: bool) -> dict:
+    ledger = Ledger()
+    futures = {
+        p["policy_id"]: submit(ledger, aggregate, store, refresh, store=store, policy_id=p["policy_id"],
+                               dataset_key=dataset["key"], dataset_path=dataset["path"], actions=actions[p["policy_id"]],
+                               canonical_seed=config.evaluation.canonical_seed, psi=trained[p["policy_id"]]["psi"],
+                               fqe=trained[p["policy_id"]]["fqe"])
+        for p in policies
+    }
+    for value in ledger.settle(futures).values():
+        if isinstance(value, Exception):
+            raise value
+    return ledger.summary()
+
+
+@flow(name="evaluation", validate_parameters=False)
+def evaluation_stage(store: str, reports_root: str, run_id: str, config: PipelineConfig, dataset: dict,
+                     policies: list[dict], features: dict[str, dict]) -> tuple:
+    ledger = Ledger()
+    labels = {f"{label}/{variant}": phi for label, phi in features.items() for variant in config.features.variants}
+    summary = [{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]} for p in policies]
+    evaluation_future = evaluate.submit(store=store, run_id=run_id, setting=config.zoo.task, dataset=dataset,
+                                        policies=summary, features=labels, evaluation=vars(config.evaluation),
+                                        gamma=config.successor.gamma)
+    evaluation_future._task_name = evaluate.name
+    result = ledger.settle({"evaluation": evaluation_future})["evaluation"]
+    if isinstance(result, Exception):
+        raise result
+    report_future = report.submit(reports_root=reports_root, run_id=run_id, evaluation=result)
+    report_future._task_name = report.name
+    directory = ledger.settle({"report": report_future})["report"]
+    if isinstance(directory, Exception):
+        raise directory
+    return result, directory, ledger.summary()
+
+
+@flow(name="pi2vec-pipeline", task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2))
+def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = "reports",
+             run_id: str | None = None, refresh: bool = False, extra_checkpoints: list[str] | None = None) -> dict:
+    """Run everything for one config; only what changed since the last run is recomputed."""
+    config = load_config(config_path)
+    store = str(Path(store).resolve())
+    catalog = Catalog(store)
+    registered = catalog.checkpoints()
+    checkpoints = tuple(dict.fromkeys([*config.checkpoints, *registered, *(extra_checkpoints or [])]))
+    config = PipelineConfig(**{**vars(config), "checkpoints": checkpoints})
+    run_id = run_id or new_run_id()
+    catalog.start_run(run_id, {"config_path": config_path, "config_sha": sha256_json(config.to_dict())})
+    ledger = Ledger()
+    try:
+        dataset, members, states = domain_stage(store, config, refresh)
+        ledger.merge(states)
+        policies, actions, failures, states = policies_stage(store, config, dataset, members, refresh)
+        ledger.merge(states)
+        features, states = features_stage(store, config, dataset, refresh)
+        ledger.merge(states)
+        trained, states = training_stage(store, config, dataset, policies, actions, features, refresh)
+        ledger.merge(states)
+        for policy in list(policies):
+            error = trained[policy["policy_id"]]["error"]
+            if error is not None:
+                failures[policy["name"]] = error
+                catalog.mark_failed(policy["policy_id"], error)
+                policies.remove(policy)
+        ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained, refresh))
+        evaluation, directory, states = evaluation_stage(store, reports_root, run_id, config, dataset, policies, features)
+        ledger.merge(states)
+    except BaseException:
+        catalog.finish_run(run_id, "failed", None)
+        raise
+    catalog.finish_run(run_id, "completed", str(directory))
+    return {"run_id": run_id, "report_dir": str(directory), "evaluation": evaluation, "failures": failures,
+            "task_states": ledger.summary(), "dataset": dataset}

@@ -1,0 +1,203 @@
+"""The pipeline's configuration: one TOML file parsed once, validated with messages naming the key.
+
+    [dataset]     DatasetConfig fields
+    [zoo]         ZooConfig fields (bc_runs as [[zoo.bc_runs]] tables); task defaults to the first dataset task
+    [ground_truth] episodes, seed, max_episode_steps
+    [[encoders]]  EncoderConfig fields (name required)
+    [features]    pca_components, variants
+    [successor]   preset ("fast" | "paper") and SFConfig overrides
+    [evaluation]  folds, repeats, seed, canonical_seed, alpha, fqe, offline
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from pi2vec_core.collection import DatasetConfig
+from pi2vec_core.encoders import VARIANTS, EncoderConfig
+from pi2vec_core.successor import SFConfig
+from pi2vec_core.zoo import BCRun, ZooConfig
+
+
+@dataclass(frozen=True)
+class GroundTruthConfig:
+    """Attributes: episodes per policy, seed, and the episode cap of the online rollouts."""
+
+    episodes: int = 5
+    seed: int = 0
+    max_episode_steps: int = 500
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"ground_truth.episodes={self.episodes}: must be at least 1")
+        if not 1 <= self.max_episode_steps <= 500:
+            raise ValueError(f"ground_truth.max_episode_steps={self.max_episode_steps}: must be in 1..500")
+
+
+@dataclass(frozen=True)
+class FeatureStageConfig:
+    """Attributes: PCA target dimension (None: keep φ) and the cumulant variants trained."""
+
+    pca_components: int | None = 16
+    variants: tuple[str, ...] = ("phi", "delta")
+
+    def __post_init__(self) -> None:
+        if self.pca_components is not None and self.pca_components < 1:
+            raise ValueError(f"features.pca_components={self.pca_components}: must be >= 1 (or omit it)")
+        bad = [v for v in self.variants if v not in VARIANTS]
+        if bad or not self.variants:
+            raise ValueError(f"features.variants={list(self.variants)}: choose from {list(VARIANTS)}")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Attributes: CV folds/repeats/seed, D_can seed, ridge alpha, and which baselines run."""
+
+    folds: int = 3
+    repeats: int = 10
+    seed: int = 0
+    canonical_seed: int = 0
+    alpha: float = 1.0
+    fqe: bool = True
+    offline: bool = True
+
+    def __post_init__(self) -> None:
+        if self.folds < 2:
+            raise ValueError(f"evaluation.folds={self.folds}: cross-validation needs at least 2 folds")
+        if self.repeats < 1:
+            raise ValueError(f"evaluation.repeats={self.repeats}: must be at least 1")
+        if self.alpha < 0:
+            raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    dataset: DatasetConfig
+    zoo: ZooConfig
+    ground_truth: GroundTruthConfig
+    encoders: tuple[EncoderConfig, ...]
+    features: FeatureStageConfig
+    successor: SFConfig
+    evaluation: EvaluationConfig
+    checkpoints: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if not self.encoders:
+            raise ValueError("[[encoders]] is empty: list at least one encoder, e.g. name = \"state\"")
+        labels = [encoder_label(e) for e in self.encoders]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"[[encoders]] lists the same encoder twice: {labels}")
+        if self.zoo.size < self.evaluation.folds:
+            raise ValueError(
+                f"evaluation.folds={self.evaluation.folds} exceeds the zoo's {self.zoo.size} measured policies: lower folds"
+            )
+        for encoder in self.encoders:
+            if encoder.name != "state" and not self.dataset.cameras:
+                raise ValueError(f"encoder {encoder.name!r} needs images: set dataset.cameras")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def encoder_label(config: EncoderConfig) -> str:
+    """Short name of an encoder in tables: 'state', 'random', 'clip', or 'clip:<model>' when not the default."""
+    default = dataclasses.replace(config, model=None).resolved_model
+    return config.name if config.model in (None, default) else f"{config.name}:{config.model}"
+
+
+def _build(cls, values: Any, section: str):
+    if not isinstance(values, dict):
+        raise ValueError(f"[{section}] must be a table, got {type(values).__name__}")
+    hints = get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown key(s) {', '.join(f'{section}.{k}' for k in unknown)}; known keys: {sorted(known)}")
+    kwargs = {}
+    for key, value in values.items():
+        kwargs[key] = _coerce(hints[key], value, f"{section}.{key}")
+    try:
+        return cls(**kwargs)
+    except ValueError as error:
+        message = str(error)
+        raise ValueError(message if section in message else f"[{section}] {message}") from None
+
+
+def _coerce(hint, value, where: str):
+    origin, args = get_origin(hint), get_args(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{where} must be a list, got {value!r}")
+        item = args[0]
+        if item is BCRun:
+            return tuple(_build(BCRun, v, f"{where}[{i}]") for i, v in enumerate(value))
+        return tuple(_coerce(item, v, f"{where}[{i}]") for i, v in enumerate(value))
+    if type(None) in args:  # Optional[X]
+        inner = next(a for a in args if a is not type(None))
+        return None if value is None else _coerce(inner, value, where)
+    expected = {int: (int,), float: (int, float), str: (str,), bool: (bool,)}.get(hint)
+    if expected is None:
+        return value
+    if isinstance(value, bool) and hint is not bool or not isinstance(value, expected):
+        raise ValueError(f"{where} must be {hint.__name__}, got {type(value).__name__} {value!r}")
+    return float(value) if hint is float else value
+
+
+SECTIONS = ("dataset", "zoo", "ground_truth", "encoders", "features", "successor", "evaluation", "checkpoints")
+
+
+def parse_config(values: dict) -> PipelineConfig:
+    """Build and validate the pipeline config from a parsed TOML document."""
+    unknown = sorted(set(values) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"unknown section(s) {unknown}; known sections: {list(SECTIONS)}")
+    dataset = _build(DatasetConfig, values.get("dataset", {}), "dataset")
+    zoo_values = dict(values.get("zoo", {}))
+    zoo_values.setdefault("task", dataset.tasks[0])
+    zoo = _build(ZooConfig, zoo_values, "zoo")
+    encoders_values = values.get("encoders", [{"name": "state"}])
+    if not isinstance(encoders_values, list):
+        raise ValueError("encoders must be an array of tables: [[encoders]] name = \"state\"")
+    encoders = []
+    for i, entry in enumerate(encoders_values):
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise ValueError(f"encoders[{i}] needs a name, e.g. name = \"random\"")
+        encoders.append(_build(EncoderConfig, entry, f"encoders[{i}]"))
+    successor_values = dict(values.get("successor", {}))
+    preset = successor_values.pop("preset", "fast")
+    if preset not in ("fast", "paper"):
+        raise ValueError(f"successor.preset={preset!r}: choose 'fast' or 'paper'")
+    base = SFConfig.fast() if preset == "fast" else SFConfig.paper()
+    overrides = _build(SFConfig, {**base.to_dict(), **successor_values}, "successor")
+    checkpoints = values.get("checkpoints", [])
+    if not isinstance(checkpoints, list) or not all(isinstance(c, str) for c in checkpoints):
+        raise ValueError("checkpoints must be a list of paths or expert specs")
+    return PipelineConfig(
+        dataset=dataset,
+        zoo=zoo,
+        ground_truth=_build(GroundTruthConfig, values.get("ground_truth", {}), "ground_truth"),
+        encoders=tuple(encoders),
+        features=_build(FeatureStageConfig, values.get("features", {}), "features"),
+        successor=overrides,
+        evaluation=_build(EvaluationConfig, values.get("evaluation", {}), "evaluation"),
+        checkpoints=tuple(checkpoints),
+    )
+
+
+def load_config(path: str | Path) -> PipelineConfig:
+    """Read and validate a TOML config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {str(path)!r} does not exist; start from configs/quickstart.toml")
+    try:
+        values = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {error}") from None
+    try:
+        return parse_config(values)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None

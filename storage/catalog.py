@@ -1,0 +1,222 @@
+"""The DuckDB catalog ``<store>/pi2vec.duckdb``: policies, Ψ, runs, predictions, metrics.
+
+Every write is one transaction with a delete-then-insert on the natural key, so a rerun
+replaces rows instead of duplicating them and a killed write leaves the previous rows.
+Query it without project code: ``duckdb pi2vec-store/pi2vec.duckdb "select * from metrics"``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from collections.abc import Iterator, Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+
+import duckdb
+
+SCHEMA = """
+create table if not exists policies (
+    policy_id varchar primary key,   -- sha256 of the checkpoint bytes or of the expert spec
+    name varchar, reference varchar, kind varchar, task varchar,
+    added_at timestamp, measured_return double, return_stderr double, success_rate double,
+    status varchar,                  -- ok | failed
+    error varchar
+);
+create table if not exists checkpoints (   -- registered with `pi2vec add`
+    path varchar primary key, added_at timestamp
+);
+create table if not exists psi (
+    policy_id varchar, encoder varchar, variant varchar, dataset_key varchar,
+    sf_key varchar, vector double[], created_at timestamp,
+    primary key (policy_id, encoder, variant, dataset_key)
+);
+create table if not exists baselines (     -- actions (AOPS) and fqe value per policy
+    policy_id varchar, baseline varchar, dataset_key varchar, vector double[], created_at timestamp,
+    primary key (policy_id, baseline, dataset_key)
+);
+create table if not exists runs (
+    run_id varchar primary key, started_at timestamp, finished_at timestamp, status varchar,
+    config json, report_dir varchar
+);
+create table if not exists predictions (
+    run_id varchar, policy_id varchar, representation varchar, predicted_value double,
+    measured boolean, primary key (run_id, policy_id, representation)
+);
+create table if not exists metrics (
+    run_id varchar, representation varchar, setting varchar, metric varchar,
+    mean double, ci_low double, ci_high double, folds integer,
+    primary key (run_id, representation, setting, metric)
+);
+"""
+
+_LOCK = threading.Lock()  # one writer per process; DuckDB itself serialises across processes
+
+
+def now() -> datetime:
+    return datetime.now(timezone.utc).replace(tzinfo=None)
+
+
+class Catalog:
+    def __init__(self, store: str | Path):
+        self.path = Path(store) / "pi2vec.duckdb"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.transaction() as con:
+            con.execute(SCHEMA)
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
+        with _LOCK:
+            con = duckdb.connect(str(self.path))
+            try:
+                con.execute("begin transaction")
+                yield con
+                con.execute("commit")
+            except BaseException:
+                con.execute("rollback")
+                raise
+            finally:
+                con.close()
+
+    def query(self, sql: str, params: Sequence = ()) -> list[tuple]:
+        with _LOCK:
+            con = duckdb.connect(str(self.path), read_only=False)
+            try:
+                return con.execute(sql, list(params)).fetchall()
+            finally:
+                con.close()
+
+    # -- policies ---------------------------------------------------------------------------
+
+    def upsert_policy(self, policy_id: str, name: str, reference: str, kind: str, task: str,
+                      status: str = "ok", error: str | None = None) -> None:
+        with self.transaction() as con:
+            existing = con.execute("select added_at from policies where policy_id = ?", [policy_id]).fetchone()
+            measured = con.execute(
+                "select measured_return, return_stderr, success_rate from policies where policy_id = ?", [policy_id]
+            ).fetchone() or (None, None, None)
+            con.execute("delete from policies where policy_id = ?", [policy_id])
+            con.execute(
+                "insert into policies values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [policy_id, name, reference, kind, task, existing[0] if existing else now(), *measured, status, error],
+            )
+
+    def set_measured_return(self, policy_id: str, mean: float, stderr: float | None, success_rate: float | None) -> None:
+        with self.transaction() as con:
+            con.execute(
+                "update policies set measured_return = ?, return_stderr = ?, success_rate = ? where policy_id = ?",
+                [mean, stderr, success_rate, policy_id],
+            )
+
+    def mark_failed(self, policy_id: str, error: str) -> None:
+        with self.transaction() as con:
+            con.execute("update policies set status = 'failed', error = ? where policy_id = ?", [error, policy_id])
+
+    def policies(self, policy_ids: Sequence[str] | None = None) -> list[dict]:
+        sql = "select * from policies"
+        params: list = []
+        if policy_ids is not None:
+            if not policy_ids:
+                return []
+            sql += f" where policy_id in ({','.join('?' * len(policy_ids))})"
+            params = list(policy_ids)
+        with _LOCK:
+            con = duckdb.connect(str(self.path))
+            try:
+                cursor = con.execute(sql + " order by added_at, name", params)
+                columns = [d[0] for d in cursor.description]
+                return [dict(zip(columns, row)) for row in cursor.fetchall()]
+            finally:
+                con.close()
+
+    def register_checkpoint(self, path: str) -> None:
+        with self.transaction() as con:
+            con.execute("delete from checkpoints where path = ?", [path])
+            con.execute("insert into checkpoints values (?, ?)", [path, now()])
+
+    def checkpoints(self) -> list[str]:
+        return [row[0] for row in self.query("select path from checkpoints order by added_at, path")]
+
+    # -- representations --------------------------------------------------------------------
+
+    def upsert_psi(self, policy_id: str, encoder: str, variant: str, dataset_key: str, sf_key: str,
+                   vector: Sequence[float]) -> None:
+        with self.transaction() as con:
+            con.execute(
+                "delete from psi where policy_id = ? and encoder = ? and variant = ? and dataset_key = ?",
+                [policy_id, encoder, variant, dataset_key],
+            )
+            con.execute("insert into psi values (?, ?, ?, ?, ?, ?, ?)",
+                        [policy_id, encoder, variant, dataset_key, sf_key, list(map(float, vector)), now()])
+
+    def upsert_baseline(self, policy_id: str, baseline: str, dataset_key: str, vector: Sequence[float]) -> None:
+        with self.transaction() as con:
+            con.execute("delete from baselines where policy_id = ? and baseline = ? and dataset_key = ?",
+                        [policy_id, baseline, dataset_key])
+            con.execute("insert into baselines values (?, ?, ?, ?, ?)",
+                        [policy_id, baseline, dataset_key, list(map(float, vector)), now()])
+
+    def psi_vectors(self, dataset_key: str, policy_ids: Sequence[str]) -> dict[tuple[str, str], dict[str, list[float]]]:
+        """(encoder, variant) -> policy_id -> Ψ, for the given policies."""
+        if not policy_ids:
+            return {}
+        rows = self.query(
+            f"select encoder, variant, policy_id, vector from psi where dataset_key = ? "
+            f"and policy_id in ({','.join('?' * len(policy_ids))})",
+            [dataset_key, *policy_ids],
+        )
+        out: dict[tuple[str, str], dict[str, list[float]]] = {}
+        for encoder, variant, policy_id, vector in rows:
+            out.setdefault((encoder, variant), {})[policy_id] = vector
+        return out
+
+    def baseline_vectors(self, dataset_key: str, policy_ids: Sequence[str]) -> dict[str, dict[str, list[float]]]:
+        if not policy_ids:
+            return {}
+        rows = self.query(
+            f"select baseline, policy_id, vector from baselines where dataset_key = ? "
+            f"and policy_id in ({','.join('?' * len(policy_ids))})",
+            [dataset_key, *policy_ids],
+        )
+        out: dict[str, dict[str, list[float]]] = {}
+        for baseline, policy_id, vector in rows:
+            out.setdefault(baseline, {})[policy_id] = vector
+        return out
+
+    # -- runs, predictions, metrics ---------------------------------------------------------
+
+    def start_run(self, run_id: str, config: dict) -> None:
+        with self.transaction() as con:
+            con.execute("delete from runs where run_id = ?", [run_id])
+            con.execute("insert into runs values (?, ?, null, 'running', ?, null)",
+                        [run_id, now(), json.dumps(config, default=str)])
+
+    def finish_run(self, run_id: str, status: str, report_dir: str | None) -> None:
+        with self.transaction() as con:
+            con.execute("update runs set finished_at = ?, status = ?, report_dir = ? where run_id = ?",
+                        [now(), status, report_dir, run_id])
+
+    def write_results(self, run_id: str, predictions: list[tuple], metrics: list[tuple]) -> None:
+        """predictions: (policy_id, representation, value, measured); metrics: (representation, setting,
+        metric, mean, low, high, folds)."""
+        with self.transaction() as con:
+            con.execute("delete from predictions where run_id = ?", [run_id])
+            con.execute("delete from metrics where run_id = ?", [run_id])
+            if predictions:
+                con.executemany("insert into predictions values (?, ?, ?, ?, ?)", [(run_id, *p) for p in predictions])
+            if metrics:
+                con.executemany("insert into metrics values (?, ?, ?, ?, ?, ?, ?, ?)", [(run_id, *m) for m in metrics])
+
+    def latest_run(self) -> str | None:
+        rows = self.query("select run_id from runs where status = 'completed' order by finished_at desc limit 1")
+        return rows[0][0] if rows else None
+
+    def ranking(self, run_id: str) -> list[tuple]:
+        """(name, policy_id, representation, predicted) of unmeasured policies, best first."""
+        return self.query(
+            "select p.name, p.policy_id, r.representation, r.predicted_value from predictions r "
+            "join policies p using (policy_id) where r.run_id = ? and not r.measured "
+            "order by r.predicted_value desc",
+            [run_id],
+        )

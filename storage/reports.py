@@ -1,0 +1,112 @@
+"""Run reports under ``reports/<run>/``: Markdown, HTML, a scatter per setting, a bar chart."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
+
+from storage.files import atomic_file  # noqa: E402
+
+HEADERS = (("nmae", "NMAE ↓"), ("spearman", "Spearman ρ ↑"), ("regret_at_1", "regret@1 ↓"))
+
+
+def cell(summary: dict) -> str:
+    if summary["folds"] == 0:
+        return "n/a"
+    if summary["folds"] == 1:
+        return f"{summary['mean']:.3f}"
+    return f"{summary['mean']:.3f} ± {(summary['high'] - summary['low']) / 2:.3f}"
+
+
+def results_table(evaluation: dict) -> list[list[str]]:
+    return [[row["representation"], *(cell(row[key]) for key, _ in HEADERS)] for row in evaluation["rows"]]
+
+
+def markdown(run_id: str, evaluation: dict) -> str:
+    lines = [f"# pi2vec run {run_id}", "", f"Setting: **{evaluation['setting']}**, "
+             f"{len(evaluation['values'])} measured policies; mean ± 95% interval over cross-validation folds.", "",
+             "| representation | " + " | ".join(h for _, h in HEADERS) + " |", "|---|---|---|---|"]
+    lines += ["| " + " | ".join(row) + " |" for row in results_table(evaluation)]
+    lines += ["", "![predicted vs true](scatter.png)", "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
+    if evaluation["ranking"]:
+        lines += ["| rank | checkpoint | predicted return | representation |", "|---|---|---|---|"]
+        lines += [f"| {i} | {r['name']} | {r['predicted_return']:.1f} | {r['representation']} |"
+                  for i, r in enumerate(evaluation["ranking"], 1)]
+    else:
+        lines.append("No unmeasured checkpoints: add some with `pi2vec add CHECKPOINT`.")
+    return "\n".join(lines) + "\n"
+
+
+def html_page(run_id: str, evaluation: dict) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in ("representation", *(h for _, h in HEADERS)))
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in results_table(evaluation))
+    ranking = "".join(
+        f"<tr><td>{i}</td><td>{html.escape(r['name'])}</td><td>{r['predicted_return']:.1f}</td>"
+        f"<td>{html.escape(r['representation'])}</td></tr>" for i, r in enumerate(evaluation["ranking"], 1)
+    ) or "<tr><td colspan=4>no unmeasured checkpoints</td></tr>"
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>pi2vec run {html.escape(run_id)}</title>"
+        "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
+        "td,th{border:1px solid #ccc;padding:4px 8px}</style></head><body>"
+        f"<h1>pi2vec run {html.escape(run_id)}</h1><p>Setting: {html.escape(evaluation['setting'])}</p>"
+        f"<table><tr>{head}</tr>{body}</table><img src='scatter.png'><img src='metrics.png'>"
+        f"<h2>Predicted ranking of unmeasured checkpoints</h2><table><tr><th>rank</th><th>checkpoint</th>"
+        f"<th>predicted return</th><th>representation</th></tr>{ranking}</table></body></html>"
+    )
+
+
+def _save(figure, path: Path) -> None:
+    with atomic_file(path) as handle:
+        figure.savefig(handle, format="png", dpi=90, bbox_inches="tight")
+    plt.close(figure)
+
+
+def scatter_figure(evaluation: dict, path: Path) -> None:
+    rows = [r for r in evaluation["rows"] if r["oof"]]
+    columns = min(4, len(rows))
+    lines = (len(rows) + columns - 1) // columns
+    figure, axes = plt.subplots(lines, columns, figsize=(3.2 * columns, 3.0 * lines), squeeze=False)
+    values = evaluation["values"]
+    for axis, row in zip(axes.flat, rows):
+        axis.scatter(values, row["oof"], s=14)
+        low, high = min(values), max(values)
+        axis.plot([low, high], [low, high], color="grey", linewidth=0.8)
+        axis.set_title(row["representation"], fontsize=9)
+        axis.set_xlabel("true return", fontsize=8)
+        axis.set_ylabel("predicted (held out)", fontsize=8)
+    for axis in list(axes.flat)[len(rows):]:
+        axis.axis("off")
+    figure.suptitle(f"{evaluation['setting']}: predicted vs true", fontsize=10)
+    _save(figure, path)
+
+
+def metrics_figure(evaluation: dict, path: Path) -> None:
+    rows = evaluation["rows"]
+    figure, axes = plt.subplots(1, 3, figsize=(12, 0.35 * len(rows) + 1.5))
+    names = [r["representation"] for r in rows]
+    for axis, (key, title) in zip(axes, HEADERS):
+        means = [r[key]["mean"] for r in rows]
+        errors = [0 if r[key]["folds"] < 2 else (r[key]["high"] - r[key]["low"]) / 2 for r in rows]
+        axis.barh(names, means, xerr=errors, color="#4c72b0")
+        axis.set_title(title, fontsize=10)
+        axis.invert_yaxis()
+        if key != "nmae":
+            axis.set_yticklabels([])
+    _save(figure, path)
+
+
+def write_report(reports_root: str | Path, run_id: str, evaluation: dict) -> Path:
+    directory = Path(reports_root) / run_id
+    directory.mkdir(parents=True, exist_ok=True)
+    scatter_figure(evaluation, directory / "scatter.png")
+    metrics_figure(evaluation, directory / "metrics.png")
+    with atomic_file(directory / "report.md", "w") as handle:
+        handle.write(markdown(run_id, evaluation))
+    with atomic_file(directory / "report.html", "w") as handle:
+        handle.write(html_page(run_id, evaluation))
+    return directory

@@ -1,0 +1,41 @@
+"""Tasks that make the domain: the offline dataset, the policy zoo, ground-truth returns."""
+
+from __future__ import annotations
+
+from prefect import task
+
+from pi2vec_core.collection import DatasetConfig, rollout
+from pi2vec_core.policies import load_policy
+from pi2vec_core.zoo import ZooConfig, make_zoo
+from storage.datasets import read_manifest, write_dataset
+from storage.files import sha256_json
+from storage.zoo import read_zoo, write_zoo, zoo_directory
+from tasks.progress import Progress
+
+
+@task(name="collect-dataset")
+def collect_dataset(store: str, dataset: dict) -> dict:
+    """Collect D (or reuse a verified copy); returns its path, key and manifest hash."""
+    config = DatasetConfig.from_dict(dataset)
+    total = len(config.tasks) * config.episodes_per_task
+    progress = Progress("collect-dataset", total, "episodes collected")
+    path = write_dataset(store, config, progress=progress.update)
+    manifest = read_manifest(path)
+    return {"path": str(path), "key": config.key, "sha": sha256_json(manifest["files"]), "rows": manifest["rows"]}
+
+
+@task(name="make-zoo")
+def build_zoo(store: str, zoo: dict) -> list[dict]:
+    """Train and save the zoo of one task; returns its members (name, reference, metadata)."""
+    config = ZooConfig.from_dict(zoo)
+    directory = zoo_directory(store, config)
+    if not (directory / "zoo.json").is_file():
+        write_zoo(directory, make_zoo(config), zoo)
+    return [{"name": m.name, "reference": m.reference, "metadata": m.metadata} for m in read_zoo(directory)]
+
+
+@task(name="measure-return")
+def measure_return(reference: str, policy_id: str, env_task: str, episodes: int, seed: int, max_episode_steps: int) -> dict:
+    """Ground truth: mean return, standard error and success rate over seeded online episodes."""
+    result = rollout(load_policy(reference), env_task, episodes, seed, max_episode_steps)
+    return {"mean_return": result.mean_return, "stderr": result.stderr, "success_rate": result.success_rate}

@@ -1,0 +1,59 @@
+"""Tasks of the φ stage: encode each view of the dataset, then sum views and reduce (PCA)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from prefect import task
+
+from pi2vec_core.encoders import EncoderConfig, StateStatistics, build_encoder
+from pi2vec_core.features import PCAConfig, fit_pca
+from storage.arrays import read_matrix, write_matrix
+from storage.datasets import iter_image_batches, read_manifest, read_steps
+from storage.files import sha256_json
+from tasks.progress import Progress
+
+STATE_VIEW = "state"
+
+
+def features_directory(store: str, dataset_key: str, encoder: dict) -> Path:
+    return Path(store) / "features" / dataset_key / f"{encoder['name']}-{sha256_json(encoder)[:12]}"
+
+
+@task(name="encode-view")
+def encode_view(store: str, dataset_path: str, dataset_sha: str, encoder: dict, view: str) -> dict:
+    """φ of every dataset row seen from ``view`` (or of the observation, for ``state``)."""
+    config = EncoderConfig(**encoder)
+    manifest = read_manifest(dataset_path)
+    out = features_directory(store, manifest["key"], encoder) / f"{view}.parquet"
+    if config.name == "state":
+        observations = read_steps(dataset_path)["observation"]
+        phi = build_encoder(config, StateStatistics.from_observations(observations)).encode(observations)
+        fingerprint = f"state:{observations.shape[1]}"
+    else:
+        model = build_encoder(config)
+        progress = Progress(f"encode-{config.name}-{view}", manifest["rows"], "images encoded")
+        chunks, done = [], 0
+        for images in iter_image_batches(dataset_path, view, config.batch_size):
+            chunks.append(model.encode(images))
+            done += len(images)
+            progress.update(done)
+        phi = np.concatenate(chunks)
+        fingerprint = model.fingerprint
+    sha = write_matrix(out, phi, "phi", {"encoder": fingerprint, "view": view, "dataset": manifest["key"]})
+    return {"path": str(out), "sha": sha, "fingerprint": fingerprint, "dim": int(phi.shape[1])}
+
+
+@task(name="prepare-features")
+def prepare_features(store: str, dataset_key: str, encoder: dict, views: list[dict], pca_components: int | None) -> dict:
+    """Sum the views' φ (π2vec §3.1), then project with one PCA fitted on this dataset."""
+    phi = sum(read_matrix(v["path"], "phi") for v in views)
+    projection = None
+    if pca_components is not None and pca_components < phi.shape[1]:
+        projection = fit_pca(phi, PCAConfig(components=min(pca_components, len(phi))))
+        phi = projection.transform(phi)
+    suffix = f"pca{projection.components.shape[0]}" if projection is not None else "full"
+    out = features_directory(store, dataset_key, encoder) / f"phi-{suffix}.parquet"
+    sha = write_matrix(out, phi, "phi", {"views": ",".join(v["sha"][:12] for v in views)})
+    return {"path": str(out), "sha": sha, "dim": int(phi.shape[1])}
