@@ -16,7 +16,11 @@ from pi2vec_core.evaluation import RegressionConfig, cross_validate, score_predi
 from pi2vec_core.policies import load_policy
 from pi2vec_core.reporting import markdown_table
 from pi2vec_core.zoo import ZooConfig, make_zoo
+from flows.pipeline import pipeline
+from pi2vec_core.pipeline_config import load_config
+from storage.catalog import Catalog
 from storage.datasets import read_manifest, write_dataset
+from storage.reports import HEADERS, results_table
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 
 # Metaworld's experts warn on every clipped action; TorchScript is our documented checkpoint format.
@@ -120,15 +124,139 @@ def metaworld(
                f"{time.perf_counter() - started:.0f} s")
 
 
+DEFAULT_CONFIG = REPO_ROOT / "configs" / "quickstart.toml"
+ConfigOption = typer.Option(None, "--config", "-c", help="pipeline config (default: configs/quickstart.toml)")
+StoreOption = typer.Option(None, "--store", help="store directory (default $PI2VEC_STORE or ./pi2vec-store)")
+ReportsOption = typer.Option(Path("reports"), "--reports", help="where reports/<run>/ are written")
+
+
+def checked_config(path: Path | None) -> Path:
+    path = path or DEFAULT_CONFIG
+    try:
+        load_config(path)
+    except (ValueError, FileNotFoundError) as error:
+        raise typer.BadParameter(str(error), param_hint="--config") from None
+    return path
+
+
+def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra: list[str],
+                  dask_address: str | None, dask_workers: int | None) -> dict:
+    started = time.perf_counter()
+    try:
+        result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports), refresh=refresh,
+                          extra_checkpoints=extra, dask_address=dask_address, dask_workers=dask_workers)
+    except ValueError as error:
+        typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+    evaluation = result["evaluation"]
+    typer.echo(f"\nrun {result['run_id']} on {evaluation['setting']}: {len(evaluation['values'])} measured policies, "
+               f"{time.perf_counter() - started:.0f} s\n")
+    typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
+    for row in results_table(evaluation):
+        typer.echo("| " + " | ".join(row) + " |")
+    print_ranking(evaluation["ranking"])
+    for name, error in result["failures"].items():
+        typer.secho(f"failed: {name}: {error}", fg=typer.colors.RED, err=True)
+    ran = {name: counts.get("Completed", 0) for name, counts in result["task_states"].items()}
+    cached = sum(counts.get("Cached", 0) for counts in result["task_states"].values())
+    typer.echo(f"\ntasks run: {sum(ran.values())}, cache hits: {cached}")
+    typer.echo(f"report: {result['report_dir']}/report.md (and report.html); catalog: {store}/pi2vec.duckdb")
+    return result
+
+
+def print_ranking(ranking: list[dict]) -> None:
+    if not ranking:
+        return
+    typer.echo("\npredicted ranking of unmeasured checkpoints (best first):")
+    for i, entry in enumerate(ranking, 1):
+        typer.echo(f"  {i:2d}. {entry['name']:<40} {entry['predicted_return']:10.1f}   [{entry['representation']}]")
+
+
 @app.command()
-def run():
-    """The main job. Until the Metaworld pipeline lands, evaluates the embedded AOPS data."""
-    typer.echo(
-        "pi2vec run: the Prefect/Metaworld pipeline is not built yet (issues 3-4);\n"
-        f"evaluating the embedded AOPS cartpole policy set ({EMBEDDED_DATA.relative_to(REPO_ROOT)}) "
-        "with the core evaluation: 3-fold CV, 20 repeats, ridge regression.\n"
-    )
-    typer.echo(evaluate_archive(EMBEDDED_DATA, "return_samples", ["fqe"], folds=3, repeats=20, seed=0, alpha=1.0))
+def run(
+    config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
+    refresh: bool = typer.Option(False, help="ignore cached results and recompute every task"),
+    dask_address: str = typer.Option(None, help="run ψ training on an existing Dask cluster (tcp://host:8786)"),
+    dask_workers: int = typer.Option(None, min=1, help="run ψ training on a local Dask cluster of N processes"),
+):
+    """Run the pipeline (only what changed since the last run is recomputed) and print the results."""
+    run_and_print(checked_config(config), store or default_store(), reports, refresh, [], dask_address, dask_workers)
+
+
+@app.command()
+def add(
+    checkpoints: list[Path] = typer.Argument(..., help="TorchScript checkpoint files"),
+    config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
+):
+    """Register checkpoints, run only their branches, and re-rank."""
+    config_path, store = checked_config(config), store or default_store()
+    catalog = Catalog(store)
+    registered = []
+    for checkpoint in checkpoints:
+        if not checkpoint.is_file():
+            typer.secho(f"not added: {checkpoint} does not exist (check the path)", fg=typer.colors.RED, err=True)
+            continue
+        catalog.register_checkpoint(str(checkpoint.resolve()))
+        registered.append(str(checkpoint.resolve()))
+    if not registered:
+        raise typer.Exit(1)
+    result = run_and_print(config_path, store, reports, False, [], None, None)
+    failed = [n for n in result["failures"] if any(Path(r).stem == n for r in registered)]
+    if failed or len(registered) < len(checkpoints):
+        raise typer.Exit(1)
+
+
+def latest_run_or_exit(catalog: Catalog) -> str:
+    run_id = catalog.latest_run()
+    if run_id is None:
+        typer.secho("no completed run in this store yet: run `pi2vec run` first", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    return run_id
+
+
+@app.command()
+def rank(store: Path = StoreOption):
+    """Predicted returns of the unmeasured checkpoints, best first (from the latest run)."""
+    catalog = Catalog(store or default_store())
+    run_id = latest_run_or_exit(catalog)
+    rows = catalog.ranking(run_id)
+    if not rows:
+        typer.echo(f"run {run_id}: no unmeasured checkpoints; add some with `pi2vec add CHECKPOINT`")
+        return
+    print_ranking([{"name": n, "predicted_return": v, "representation": r} for n, _, r, v in rows])
+
+
+@app.command()
+def report(store: Path = StoreOption, run_id: str = typer.Option(None, "--run", help="a run id (default: latest)")):
+    """Print a run's Markdown report and where its files are."""
+    catalog = Catalog(store or default_store())
+    run_id = run_id or latest_run_or_exit(catalog)
+    rows = catalog.query("select report_dir from runs where run_id = ?", [run_id])
+    if not rows or not rows[0][0]:
+        typer.secho(f"run {run_id!r} has no report (unknown or failed run)", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    path = Path(rows[0][0]) / "report.md"
+    typer.echo(path.read_text() if path.is_file() else f"{path} is missing")
+    typer.echo(f"files: {rows[0][0]}")
+
+
+@app.command()
+def status(store: Path = StoreOption):
+    """What the store holds: policies, Ψ rows, runs."""
+    store = store or default_store()
+    if not (store / "pi2vec.duckdb").is_file():
+        typer.echo(f"{store}: empty (no catalog yet); run `pi2vec run`")
+        return
+    catalog = Catalog(store)
+    (policies, failed, measured), = catalog.query(
+        "select count(*), count(*) filter (where status = 'failed'), count(measured_return) from policies")
+    (psi,), = catalog.query("select count(*) from psi")
+    (runs, last), = catalog.query("select count(*), max(finished_at) from runs where status = 'completed'")
+    typer.echo(f"store {store}\n  policies: {policies} ({measured} measured, {policies - measured} unmeasured, "
+               f"{failed} failed)\n  Ψ rows: {psi}\n  completed runs: {runs} (last {last})\n"
+               f"  registered checkpoints: {len(catalog.checkpoints())}")
+    for name, error in catalog.query("select name, error from policies where status = 'failed'"):
+        typer.echo(f"  failed: {name}: {error}")
 
 
 if __name__ == "__main__":

@@ -75,7 +75,16 @@ def new_run_id() -> str:
     return f"{datetime.now():%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
 
 
-def default_task_runner():
+def training_task_runner(dask_address: str | None = None, dask_workers: int | None = None):
+    """Threads bounded by the cores (default), an existing Dask cluster, or a LocalCluster."""
+    if dask_address and dask_workers:
+        raise ValueError("give either dask_address (an existing cluster) or dask_workers (a LocalCluster), not both")
+    if dask_address or dask_workers:
+        from prefect_dask import DaskTaskRunner
+
+        if dask_address:
+            return DaskTaskRunner(address=dask_address)
+        return DaskTaskRunner(cluster_kwargs={"n_workers": dask_workers, "threads_per_worker": 1, "processes": True})
     return ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2)
 
 
@@ -238,7 +247,8 @@ def evaluation_stage(store: str, reports_root: str, run_id: str, config: Pipelin
 
 @flow(name="pi2vec-pipeline", task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2))
 def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = "reports",
-             run_id: str | None = None, refresh: bool = False, extra_checkpoints: list[str] | None = None) -> dict:
+             run_id: str | None = None, refresh: bool = False, extra_checkpoints: list[str] | None = None,
+             dask_address: str | None = None, dask_workers: int | None = None) -> dict:
     """Run everything for one config; only what changed since the last run is recomputed."""
     config = load_config(config_path)
     store = str(Path(store).resolve())
@@ -256,7 +266,9 @@ def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = 
         ledger.merge(states)
         features, states = features_stage(store, config, dataset, refresh)
         ledger.merge(states)
-        trained, states = training_stage(store, config, dataset, policies, actions, features, refresh)
+        runner = training_task_runner(dask_address, dask_workers)
+        trained, states = training_stage.with_options(task_runner=runner)(
+            store, config, dataset, policies, actions, features, refresh)
         ledger.merge(states)
         for policy in list(policies):
             error = trained[policy["policy_id"]]["error"]

@@ -117,6 +117,11 @@ def _build(cls, values: Any, section: str):
     unknown = sorted(set(values) - known)
     if unknown:
         raise ValueError(f"unknown key(s) {', '.join(f'{section}.{k}' for k in unknown)}; known keys: {sorted(known)}")
+    required = [f.name for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    missing = [k for k in required if k not in values]
+    if missing:
+        raise ValueError(f"{section} is missing required key(s) {missing}")
     kwargs = {}
     for key, value in values.items():
         kwargs[key] = _coerce(hints[key], value, f"{section}.{key}")

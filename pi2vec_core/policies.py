@@ -60,7 +60,7 @@ class TorchScriptPolicy:
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            out = self.module(torch.as_tensor(np.ascontiguousarray(observations), dtype=torch.float32))
+            out = self.module(torch.tensor(np.asarray(observations), dtype=torch.float32))
         return out.numpy().astype(np.float32, copy=False)
 
 

@@ -6,6 +6,7 @@ import re
 
 from prefect import task
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
+from prefect.context import TaskRunContext
 
 from storage.reports import HEADERS, markdown, results_table, write_report
 
@@ -13,6 +14,8 @@ from storage.reports import HEADERS, markdown, results_table, write_report
 @task(name="report")
 def report(reports_root: str, run_id: str, evaluation: dict) -> str:
     directory = write_report(reports_root, run_id, evaluation)
+    if TaskRunContext.get() is None:  # called as report.fn(): files only
+        return str(directory)
     key = re.sub(r"[^a-z0-9-]+", "-", f"pi2vec-{evaluation['setting']}".lower())
     create_markdown_artifact(markdown(run_id, evaluation), key=f"{key}-report", description=f"pi2vec run {run_id}")
     create_table_artifact(

@@ -13,12 +13,26 @@ def flat(output: str) -> str:
     return " ".join(output.replace("│", " ").split())
 
 
-def test_run_evaluates_the_embedded_aops_data_and_says_what_it_ran():
-    result = runner.invoke(app, ["run"])
+def test_evaluate_the_embedded_aops_data():
+    result = runner.invoke(app, ["evaluate", "data/aops_cartpole.npz", "--values", "return_samples", "--ope", "fqe"])
     assert result.exit_code == 0, result.output
-    assert "pipeline is not built yet" in result.output
     rows = [line for line in result.output.splitlines() if line.startswith("| actions") or line.startswith("| fqe")]
     assert len(rows) == 2
+
+
+def test_status_and_rank_on_an_empty_store(tmp_path):
+    status = runner.invoke(app, ["status", "--store", str(tmp_path / "empty")])
+    assert status.exit_code == 0 and "empty (no catalog yet)" in status.output
+    rank = runner.invoke(app, ["rank", "--store", str(tmp_path / "empty")])
+    assert rank.exit_code == 1 and "run `pi2vec run` first" in rank.output
+
+
+def test_run_rejects_a_bad_config_before_doing_anything(tmp_path):
+    config = tmp_path / "bad.toml"
+    config.write_text("[evaluation]\nfolds = 1\n")
+    result = runner.invoke(app, ["run", "--config", str(config), "--store", str(tmp_path / "store")])
+    assert result.exit_code == 2 and "evaluation.folds=1" in flat(result.output)
+    assert not (tmp_path / "store").exists()
 
 
 def test_evaluate_an_archive_of_representations(tmp_path):

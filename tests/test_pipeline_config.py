@@ -1,0 +1,54 @@
+"""The pipeline config: the shipped files parse; bad keys, types and values are named."""
+
+from pathlib import Path
+
+import pytest
+
+from pi2vec_core.pipeline_config import load_config, parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_shipped_configs_parse():
+    quick = load_config(ROOT / "configs" / "quickstart.toml")
+    assert quick.zoo.size == 12 and quick.zoo.task == "assembly-v3"
+    assert [e.name for e in quick.encoders] == ["state", "random"]
+    assert quick.successor.head == "mean" and quick.successor.hidden_sizes == (128, 128)
+    tiny = load_config(ROOT / "tests" / "configs" / "tiny.toml")
+    assert tiny.zoo.size == 5 and tiny.evaluation.folds == 2
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"dataset": {"episodes": 3}}, r"unknown key\(s\) dataset\.episodes"),
+        ({"datasets": {}}, r"unknown section\(s\) \['datasets'\]"),
+        ({"dataset": {"horizon": "long"}}, "dataset.horizon must be int, got str"),
+        ({"dataset": {"episodes_per_task": -2}}, "episodes_per_task=-2"),
+        ({"ground_truth": {"episodes": 0}}, "ground_truth.episodes=0"),
+        ({"evaluation": {"folds": 40}}, "evaluation.folds=40 exceeds the zoo's 12 measured policies"),
+        ({"encoders": [{"name": "dino"}]}, "unknown encoder 'dino'"),
+        ({"encoders": [{"model": "resnet18"}]}, r"encoders\[0\] needs a name"),
+        ({"successor": {"preset": "slow"}}, "successor.preset='slow'"),
+        ({"successor": {"learning_rate": -1.0}}, "learning_rate"),
+        ({"features": {"variants": ["sum"]}}, "features.variants"),
+        ({"zoo": {"bc_runs": [{"episodes": 1}]}}, r"zoo\.bc_runs\[0\]"),
+        ({"dataset": {"cameras": []}, "encoders": [{"name": "random"}]}, "needs images"),
+    ],
+)
+def test_bad_config_names_the_key_and_the_fix(values, message):
+    with pytest.raises(ValueError, match=message):
+        parse_config(values)
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="start from configs/quickstart.toml"):
+        load_config(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[dataset\nhorizon = 3")
+    with pytest.raises(ValueError, match="is not valid TOML"):
+        load_config(broken)
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[evaluation]\nfold = 3\n")
+    with pytest.raises(ValueError, match=r"typo\.toml: unknown key\(s\) evaluation\.fold"):
+        load_config(typo)

@@ -1,0 +1,139 @@
+"""The whole pipeline against a real Prefect server (prefect_test_harness), at tiny scale.
+
+Incremental by content: after a full run, a new checkpoint runs only its own act / train /
+aggregate tasks (plus evaluate and report); new bytes rerun only that checkpoint; a changed
+encoder config reruns only that encoder's branch. A broken checkpoint fails alone.
+"""
+
+from pathlib import Path
+
+import pytest
+import torch
+from prefect.testing.utilities import prefect_test_harness
+
+from flows.pipeline import pipeline
+from storage.catalog import Catalog
+
+TINY = Path(__file__).parent / "configs" / "tiny.toml"
+ZOO = 5
+
+
+@pytest.fixture(scope="module", autouse=True)
+def prefect_server():
+    with prefect_test_harness(server_startup_timeout=120):
+        yield
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return tmp_path_factory.mktemp("store with space")
+
+
+class Policy(torch.nn.Module):
+    def __init__(self, seed: int):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.layer = torch.nn.Linear(39, 4)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.layer(state))
+
+
+def save_checkpoint(path: Path, seed: int) -> str:
+    torch.jit.script(Policy(seed)).save(str(path))
+    return str(path)
+
+
+def run(store, config=TINY, extra=()):
+    return pipeline(config_path=str(config), store=str(store), reports_root=str(store / "reports"),
+                    extra_checkpoints=list(extra))
+
+
+def counts(result, task):
+    states = result["task_states"].get(task, {})
+    return states.get("Completed", 0), states.get("Cached", 0)
+
+
+@pytest.fixture(scope="module")
+def first(store):
+    return run(store)
+
+
+def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
+    assert first["failures"] == {}
+    assert counts(first, "train-psi") == (ZOO * 4, 0)  # 2 encoders × 2 variants
+    catalog = Catalog(store)
+    (policies, measured), = catalog.query("select count(*), count(measured_return) from policies")
+    assert (policies, measured) == (ZOO, ZOO)
+    (rows, distinct), = catalog.query(
+        "select count(*), count(distinct (policy_id, encoder, variant, dataset_key)) from psi")
+    assert rows == distinct == ZOO * 4
+    report_dir = Path(first["report_dir"])
+    assert (report_dir / "report.html").is_file() and (report_dir / "scatter.png").is_file()
+    (metric_rows,), = catalog.query("select count(*) from metrics where run_id = ?", [first["run_id"]])
+    assert metric_rows == 3 * len(first["evaluation"]["rows"])
+
+
+def test_rerun_is_all_cache_hits(store, first):
+    again = run(store)
+    for task, states in again["task_states"].items():
+        if task not in ("evaluate", "report"):
+            assert states.get("Completed", 0) == 0, (task, states)
+
+
+def test_new_checkpoint_runs_only_its_branch_and_is_ranked(store, first, tmp_path_factory):
+    checkpoint = save_checkpoint(tmp_path_factory.mktemp("ckpt") / "candidate.pt", seed=1)
+    added = run(store, extra=[checkpoint])
+    assert counts(added, "act") == (1, ZOO)
+    assert counts(added, "train-psi") == (4, ZOO * 4)
+    assert counts(added, "train-fqe") == (1, ZOO)
+    assert counts(added, "aggregate") == (1, ZOO)
+    for task in ("collect-dataset", "make-zoo", "measure-return", "encode-view", "prepare-features"):
+        assert counts(added, task)[0] == 0, task
+    assert [r["name"] for r in added["evaluation"]["ranking"]] == ["candidate"]
+    assert Catalog(store).ranking(added["run_id"])[0][0] == "candidate"
+
+    save_checkpoint(Path(checkpoint), seed=2)  # new bytes, same path
+    changed = run(store, extra=[checkpoint])
+    assert counts(changed, "act") == (1, ZOO)
+    assert counts(changed, "train-psi") == (4, ZOO * 4)
+
+
+def test_changed_encoder_config_reruns_only_that_encoder(store, first, tmp_path):
+    config = tmp_path / "tiny-24px.toml"
+    config.write_text(TINY.read_text().replace("image_size = 32", "image_size = 24"))
+    result = run(store, config=config)
+    assert counts(result, "encode-view") == (1, 1)  # random re-encoded, state cached
+    assert counts(result, "prepare-features") == (1, 1)
+    assert counts(result, "train-psi") == (ZOO * 2, ZOO * 2)
+    assert counts(result, "act")[0] == 0 and counts(result, "train-fqe")[0] == 0
+
+
+def test_a_broken_checkpoint_fails_alone(store, first, tmp_path):
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"not torchscript")
+    result = run(store, extra=[str(broken)])
+    assert "not a readable TorchScript file" in result["failures"]["broken"]
+    assert counts(result, "act")[1] == ZOO  # every other policy still cached and evaluated
+    status, error = Catalog(store).query("select status, error from policies where name = 'broken'")[0]
+    assert status == "failed" and "broken.pt" in error
+
+
+def test_cli_add_rank_status_report(store, first, tmp_path):
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    runner = CliRunner()
+    checkpoint = save_checkpoint(tmp_path / "cli-candidate.pt", seed=7)
+    missing = tmp_path / "absent.pt"
+    added = runner.invoke(app, ["add", checkpoint, str(missing), "--config", str(TINY), "--store", str(store),
+                                "--reports", str(store / "reports")])
+    assert added.exit_code == 1  # one named checkpoint was missing: reported, the other still added
+    assert "absent.pt does not exist" in added.output and "cli-candidate" in added.output
+    ranked = runner.invoke(app, ["rank", "--store", str(store)])
+    assert ranked.exit_code == 0 and "cli-candidate" in ranked.output
+    status = runner.invoke(app, ["status", "--store", str(store)])
+    assert status.exit_code == 0 and "registered checkpoints: 1" in status.output
+    shown = runner.invoke(app, ["report", "--store", str(store)])
+    assert shown.exit_code == 0 and "| π2vec BEST-φ |" in shown.output

@@ -1,0 +1,123 @@
+"""Each pipeline task on its own (``task.fn``: no Prefect engine), on tiny inputs."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pi2vec_core.pipeline_config import load_config
+from pi2vec_core.policies import PolicyLoadError, policy_identity
+from storage.arrays import read_matrix
+from storage.catalog import Catalog
+from tasks.data import build_zoo, collect_dataset, measure_return
+from tasks.evaluate import evaluate
+from tasks.features import encode_view, prepare_features
+from tasks.policy import act, aggregate, register_policy, train_fqe, train_psi
+from tasks.report import report
+
+CONFIG = load_config(Path(__file__).parent / "configs" / "tiny.toml")
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("store"))
+
+
+@pytest.fixture(scope="module")
+def dataset(store):
+    return collect_dataset.fn(store, CONFIG.dataset.to_dict())
+
+
+@pytest.fixture(scope="module")
+def zoo(store):
+    return build_zoo.fn(store, CONFIG.zoo.to_dict())
+
+
+@pytest.fixture(scope="module")
+def features(store, dataset):
+    out = {}
+    for encoder in CONFIG.encoders:
+        view = "state" if encoder.name == "state" else "corner"
+        encoded = encode_view.fn(store, dataset["path"], dataset["sha"], encoder.to_dict(), view)
+        out[encoder.name] = prepare_features.fn(store, dataset["key"], encoder.to_dict(), [encoded], 4)
+    return out
+
+
+@pytest.fixture(scope="module")
+def acted(store, dataset, zoo):
+    return {m["name"]: act.fn(store, m["reference"], policy_identity(m["reference"]), dataset["path"], dataset["sha"])
+            for m in zoo}
+
+
+def test_collect_dataset_returns_path_key_and_content_hash(store, dataset):
+    assert Path(dataset["path"]).is_dir() and dataset["rows"] == 4 * 13
+    again = collect_dataset.fn(store, CONFIG.dataset.to_dict())  # reuses the verified copy
+    assert again == dataset
+
+
+def test_build_zoo_writes_members_with_references(zoo):
+    assert len(zoo) == CONFIG.zoo.size == 5
+    assert sum(m["reference"].endswith(".pt") for m in zoo) == 3
+    assert all(Path(m["reference"]).is_file() for m in zoo if m["reference"].endswith(".pt"))
+
+
+def test_measure_return_of_the_expert_beats_the_random_policy(zoo):
+    by_kind = {m["metadata"]["kind"] + str(m["metadata"].get("noise", "")): m for m in zoo}
+    expert = measure_return.fn(by_kind["noisy_expert0.2"]["reference"], "x", "drawer-open-v3", 1, 0, 60)
+    random = measure_return.fn(by_kind["random"]["reference"], "y", "drawer-open-v3", 1, 0, 60)
+    assert expert["mean_return"] > random["mean_return"]
+
+
+def test_encode_and_prepare_features_write_parquet(features, dataset):
+    phi = read_matrix(features["random"]["path"], "phi")
+    assert phi.shape == (dataset["rows"], 4) and features["state"]["dim"] == 4
+    assert np.isfinite(phi).all()
+
+
+def test_act_writes_actions_and_rejects_a_bad_checkpoint(store, dataset, acted, tmp_path):
+    actions = read_matrix(next(iter(acted.values()))["path"], "action")
+    assert actions.shape == (dataset["rows"], 4) and np.abs(actions).max() <= 1
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"")
+    with pytest.raises(PolicyLoadError, match="empty"):
+        act.fn(store, str(bad), "bad", dataset["path"], dataset["sha"])
+
+
+def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, acted, tmp_path):
+    successor = CONFIG.successor.to_dict()
+    catalog = Catalog(store)
+    policies = []
+    for member, value in zip(zoo, [1.0, 5.0, 9.0, 3.0, 0.5]):
+        pid = policy_identity(member["reference"])
+        register_policy.fn(store, {**member, "policy_id": pid, "kind": member["metadata"]["kind"], "task": "drawer-open-v3"})
+        trained = {f"{name}/{variant}": train_psi.fn(store, pid, dataset["path"], dataset["sha"], features[name],
+                                                      acted[member["name"]], variant, successor, 0)
+                   for name in features for variant in ("phi", "delta")}
+        assert len(trained["state/phi"]["psi"]) == 4 and Path(trained["state/phi"]["sf_path"]).is_file()
+        fqe = train_fqe.fn(store, pid, dataset["path"], dataset["sha"], acted[member["name"]], successor, 0)
+        assert np.isfinite(fqe["value"])
+        assert aggregate.fn(store, pid, dataset["key"], dataset["path"], acted[member["name"]], 0, trained, fqe) == 4
+        policies.append({"policy_id": pid, "name": member["name"], "measured_return": value})
+    policies[-1]["measured_return"] = None  # one unmeasured policy gets ranked
+    (count,), = catalog.query("select count(*) from psi")
+    assert count == 5 * 4
+    labels = {f"{n}/{v}": features[n] for n in features for v in ("phi", "delta")}
+    result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, policies, labels,
+                         {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True}, 0.99)
+    names = [row["representation"] for row in result["rows"]]
+    assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
+    assert [r["name"] for r in result["ranking"]] == [policies[-1]["name"]]
+    (metrics,), = catalog.query("select count(*) from metrics where run_id = 'run-1'")
+    assert metrics == 3 * len(names)
+    directory = Path(report.fn(str(tmp_path / "reports"), "run-1", result))
+    assert {"report.md", "report.html", "scatter.png", "metrics.png"} <= {p.name for p in directory.iterdir()}
+    assert "π2vec BEST-φ" in (directory / "report.md").read_text()
+    json.dumps(result)  # task results stay small and serialisable
+
+
+def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset):
+    with pytest.raises(ValueError, match="cannot be split into 2 folds"):
+        evaluate.fn(store, "run-x", "s", dataset, [{"policy_id": "a", "name": "a", "measured_return": 1.0}], {},
+                    {"folds": 2, "repeats": 1, "seed": 0, "alpha": 1.0}, 0.99)
