@@ -25,6 +25,7 @@ from pi2vec_core.pipeline_config import PipelineConfig, encoder_label, load_conf
 from pi2vec_core.policies import policy_identity
 from storage.catalog import Catalog
 from storage.files import sha256_json
+from storage.zoo import read_sidecar
 from tasks.common import in_store
 from tasks.data import build_zoo, collect_dataset, measure_return
 from tasks.evaluate import evaluate
@@ -99,8 +100,13 @@ def domain_stage(store: str, config: PipelineConfig, refresh: bool) -> tuple:
             raise value
     members = [{**m, "kind": m["metadata"].get("kind", "zoo"), "measure": True} for m in results["zoo"]]
     for checkpoint in config.checkpoints:
-        members.append({"name": Path(checkpoint).stem if not checkpoint.startswith("expert:") else checkpoint,
-                        "reference": checkpoint, "metadata": {}, "kind": "checkpoint", "measure": False})
+        is_spec = checkpoint.startswith("expert:")
+        try:
+            metadata = {} if is_spec else read_sidecar(checkpoint)
+        except ValueError as error:
+            metadata = {"sidecar_error": str(error)}
+        members.append({"name": checkpoint if is_spec else Path(checkpoint).stem, "reference": checkpoint,
+                        "metadata": metadata, "kind": "checkpoint", "measure": False})
     return results["dataset"], members, ledger.summary()
 
 
@@ -136,13 +142,16 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
     for policy in policies:
         pid = policy["policy_id"]
         error = acted[pid] if isinstance(acted[pid], Exception) else measured.get(pid) if isinstance(measured.get(pid), Exception) else None
+        error = error or policy["metadata"].get("sidecar_error")
         measurement = measured.get(pid) if not isinstance(measured.get(pid), Exception) else None
+        if measurement is None and isinstance(policy["metadata"].get("measured_return"), (int, float)):
+            measurement = {"mean_return": float(policy["metadata"]["measured_return"])}  # from the sidecar
         record_outcome.submit(store=store, policy_id=pid, measurement=measurement,
                               error=None if error is None else str(error)).wait()
         if error is not None:
             failures[policy["name"]] = str(error)
             continue
-        policy["measured_return"] = measurement["mean_return"] if measurement else policy["metadata"].get("measured_return")
+        policy["measured_return"] = measurement["mean_return"] if measurement else None
         ready.append(policy)
     return ready, {p["policy_id"]: acted[p["policy_id"]] for p in ready}, failures, ledger.summary()
 

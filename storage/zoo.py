@@ -72,3 +72,17 @@ def read_zoo(directory: str | Path) -> list[StoredPolicy]:
         metadata = json.loads(sidecar.read_text()) if sidecar.is_file() else {}
         members.append(StoredPolicy(entry["name"], reference, metadata))
     return members
+
+
+def read_sidecar(checkpoint: str | Path) -> dict:
+    """The JSON beside a checkpoint (``model.pt`` -> ``model.json``), or {} when there is none."""
+    sidecar = Path(checkpoint).with_suffix(".json")
+    if not sidecar.is_file():
+        return {}
+    try:
+        values = json.loads(sidecar.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"sidecar {sidecar} is not valid JSON ({error}); fix or remove it") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"sidecar {sidecar} must hold a JSON object")
+    return values

@@ -137,3 +137,13 @@ def test_cli_add_rank_status_report(store, first, tmp_path):
     assert status.exit_code == 0 and "registered checkpoints: 1" in status.output
     shown = runner.invoke(app, ["report", "--store", str(store)])
     assert shown.exit_code == 0 and "| π2vec BEST-φ |" in shown.output
+
+
+def test_sidecar_measured_return_makes_a_checkpoint_measured(store, first, tmp_path):
+    checkpoint = save_checkpoint(tmp_path / "measured-on-robot.pt", seed=11)
+    (tmp_path / "measured-on-robot.json").write_text('{"measured_return": 321.5, "task": "drawer-open-v3"}')
+    result = run(store, extra=[checkpoint])
+    assert "measured-on-robot" not in [r["name"] for r in result["evaluation"]["ranking"]]
+    assert "measured-on-robot" in result["evaluation"]["names"]
+    (value,), = Catalog(store).query("select measured_return from policies where name = 'measured-on-robot'")
+    assert value == 321.5
