@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pi2vec_core.seeding import seeded
 from pi2vec_core.validation import check_finite, check_rank
 
 ENCODER_NAMES = ("state", "random", "clip", "vit")
@@ -200,12 +201,6 @@ class TorchImageEncoder:
         return np.concatenate(out).astype(np.float32, copy=False)
 
 
-def _seeded(seed: int, build):
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        return build()
-
-
 class RandomResNetEncoder(TorchImageEncoder):
     """A randomly initialised torchvision ResNet (default ResNet-50), penultimate features."""
 
@@ -215,7 +210,7 @@ class RandomResNetEncoder(TorchImageEncoder):
         architecture = config.resolved_model
         if not hasattr(torchvision.models, architecture):
             raise ValueError(f"unknown torchvision model {architecture!r} for the random encoder: try 'resnet50'")
-        network = _seeded(config.seed, lambda: getattr(torchvision.models, architecture)(weights=None))
+        network = seeded(config.seed, lambda: getattr(torchvision.models, architecture)(weights=None))
         output_dim = network.fc.in_features
         network.fc = nn.Identity()
         super().__init__(config, network, IMAGENET_MEAN, IMAGENET_STD, output_dim, f"random:{architecture}:seed{config.seed}")
@@ -240,7 +235,7 @@ class ClipEncoder(TorchImageEncoder):
         if model_name not in open_clip.list_models():
             raise ValueError(f"unknown open_clip model {model_name!r}; see open_clip.list_models(), e.g. 'ViT-B-32'")
         if weights == RANDOM_INIT:
-            model = _seeded(config.seed, lambda: open_clip.create_model(model_name, pretrained=None))
+            model = seeded(config.seed, lambda: open_clip.create_model(model_name, pretrained=None))
         else:
             model = _load_pretrained(
                 "clip", model_name, weights,
@@ -263,7 +258,7 @@ class VitEncoder(TorchImageEncoder):
         if not timm.is_model(model_name):
             raise ValueError(f"unknown timm model {model_name!r}; e.g. 'vit_base_patch16_224.augreg2_in21k_ft_in1k'")
         if weights == RANDOM_INIT:
-            network = _seeded(config.seed, lambda: timm.create_model(model_name, pretrained=False, num_classes=0))
+            network = seeded(config.seed, lambda: timm.create_model(model_name, pretrained=False, num_classes=0))
         else:
             overlay = None if weights == "pretrained" else {"file": weights}
             network = _load_pretrained(

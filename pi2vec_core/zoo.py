@@ -18,6 +18,7 @@ from torch import nn
 from pi2vec_core.collection import DatasetConfig, collect_demonstrations
 from pi2vec_core.envs import ACTION_DIM, OBSERVATION_DIM, check_task
 from pi2vec_core.policies import ExpertSpec
+from pi2vec_core.seeding import seeded
 
 
 class MLPPolicy(nn.Module):
@@ -117,10 +118,8 @@ def train_behaviour_cloning(
 ) -> list[tuple[int, torch.jit.ScriptModule]]:
     """MSE behaviour cloning; returns a scripted copy at each checkpoint step."""
     generator = torch.Generator().manual_seed(run.seed)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(run.seed)
-        std = observations.std(0)
-        model = MLPPolicy(config.hidden, observations.mean(0), np.where(std > 1e-6, std, 1.0))
+    std = observations.std(0)
+    model = seeded(run.seed, lambda: MLPPolicy(config.hidden, observations.mean(0), np.where(std > 1e-6, std, 1.0)))
     optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     x = torch.as_tensor(observations, dtype=torch.float32)
     y = torch.as_tensor(np.clip(actions, -1, 1), dtype=torch.float32)
@@ -163,8 +162,7 @@ def make_zoo(config: ZooConfig) -> list[ZooMember]:
         spec = ExpertSpec(config.task, noise, seed=0).canonical()
         members.append(ZooMember(f"expert-noise{noise:g}", None, spec, {"task": config.task, "kind": "noisy_expert", "noise": noise}))
     for seed in range(config.random_policies):
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(10_000 + seed)
-            module = torch.jit.script(MLPPolicy(config.hidden, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)).eval())
+        net = seeded(10_000 + seed, lambda: MLPPolicy(config.hidden, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)))
+        module = torch.jit.script(net.eval())
         members.append(ZooMember(f"random-seed{seed}", module, None, {"task": config.task, "kind": "random", "seed": seed}))
     return members

@@ -110,3 +110,13 @@ def test_image_encoder_rejects_wrong_shapes_and_dtypes():
     with pytest.raises(ValueError, match="uint8"):
         encoder.encode(IMAGES.astype(np.float32))
     assert encoder.encode(IMAGES[:0]).shape == (0, 512)
+
+
+def test_random_encoders_built_concurrently_get_their_seeds_weights():
+    from concurrent.futures import ThreadPoolExecutor
+
+    config = EncoderConfig("random", model="resnet18", seed=5)
+    alone = build_encoder(config).fingerprint
+    with ThreadPoolExecutor(4) as pool:
+        fingerprints = list(pool.map(lambda _: build_encoder(config).fingerprint, range(4)))
+    assert fingerprints == [alone] * 4
