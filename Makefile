@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # Offscreen MuJoCo rendering: EGL (preferred) and OSMesa (fallback).
 DEBIAN_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 
-.PHONY: run test setup system-packages clean
+.PHONY: run test setup system-packages server clean
 
 setup: system-packages $(STAMP)
 
@@ -30,6 +30,9 @@ $(STAMP): pyproject.toml
 
 run: setup
 	$(BIN)/pi2vec run
+
+server: setup
+	$(BIN)/pi2vec server
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -259,5 +259,83 @@ def status(store: Path = StoreOption):
         typer.echo(f"  failed: {name}: {error}")
 
 
+@app.command()
+def server(
+    port: int = typer.Option(4200, help="port on 127.0.0.1"),
+    home: Path = typer.Option(None, help="PREFECT_HOME for the server (default: ./.prefect in the repository)"),
+):
+    """Start the Prefect dashboard on 127.0.0.1 and wait until it is healthy (Ctrl-C stops it)."""
+    from deploy.server import DEFAULT_HOME, api_url, start_server, stop
+
+    try:
+        process = start_server(home or DEFAULT_HOME, port=port)
+    except RuntimeError as error:
+        typer.secho(str(error), fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+    url = api_url(port=port)
+    typer.echo(f"Prefect server up (pid {process.pid}).\n  UI:  http://127.0.0.1:{port}\n"
+               f"  point runs at it:  export PREFECT_API_URL={url}")
+    try:
+        process.wait()
+    except KeyboardInterrupt:
+        stop(process)
+
+
+@app.command()
+def serve(
+    config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
+    interval: float = typer.Option(None, min=1, help="re-rank every N seconds"),
+    cron: str = typer.Option(None, help="re-rank on a cron schedule, e.g. '0 * * * *'"),
+):
+    """Serve the deployments: scheduled re-rank + run on each "checkpoint landed" event (needs a server)."""
+    from deploy.serve import serve_pipeline
+
+    if not os.environ.get("PREFECT_API_URL"):
+        typer.secho("PREFECT_API_URL is not set: start `pi2vec server` and export the URL it prints",
+                    fg=typer.colors.RED, err=True)
+        raise typer.Exit(2)
+    try:
+        serve_pipeline(str(checked_config(config)), str(store or default_store()), str(reports), interval, cron)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from None
+
+
+@app.command()
+def watch(
+    directory: Path = typer.Argument(..., help="directory where new checkpoints (*.pt) land"),
+    store: Path = StoreOption,
+    interval: float = typer.Option(2.0, min=0.1, help="seconds between scans"),
+    duration: float = typer.Option(None, help="stop after N seconds (default: run until Ctrl-C)"),
+    max_events: int = typer.Option(None, min=1, help="stop after emitting N events"),
+):
+    """Emit a "checkpoint landed" event once per new, completely written checkpoint content."""
+    from prefect.events import emit_event
+
+    from deploy.watch import CheckpointWatcher, checkpoint_event
+
+    store = store or default_store()
+    try:
+        watcher = CheckpointWatcher(directory, store / "watch-state.json")
+    except FileNotFoundError as error:
+        raise typer.BadParameter(str(error)) from None
+
+    def emit(landed):
+        event, resource = checkpoint_event(landed)
+        emit_event(event=event, resource=resource)
+        typer.echo(f"landed: {landed.path} ({landed.sha256[:12]}) -> {event}")
+
+    typer.echo(f"watching {directory} every {interval:g} s")
+    count = 0
+    try:
+        count = watcher.run(emit, interval, duration, max_events)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        from prefect.events.worker import EventsWorker
+
+        EventsWorker.drain_all()  # send queued events before the process exits
+    typer.echo(f"emitted {count} event(s)")
+
+
 if __name__ == "__main__":
     app()

@@ -289,8 +289,8 @@ def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = 
         evaluation, directory, states = evaluation_stage(store, reports_root, run_id, config, dataset, policies, features)
         ledger.merge(states)
     except BaseException:
-        catalog.finish_run(run_id, "failed", None)
+        catalog.finish_run(run_id, "failed", None, ledger.summary())
         raise
-    catalog.finish_run(run_id, "completed", str(directory))
+    catalog.finish_run(run_id, "completed", str(directory), ledger.summary())
     return {"run_id": run_id, "report_dir": str(directory), "evaluation": evaluation, "failures": failures,
             "task_states": ledger.summary(), "dataset": dataset}

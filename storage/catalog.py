@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -40,6 +41,7 @@ create table if not exists runs (
     run_id varchar primary key, started_at timestamp, finished_at timestamp, status varchar,
     config json, report_dir varchar
 );
+alter table runs add column if not exists task_states json;  -- task name -> {state: count}
 create table if not exists predictions (
     run_id varchar, policy_id varchar, representation varchar, predicted_value double,
     measured boolean, primary key (run_id, policy_id, representation)
@@ -51,7 +53,22 @@ create table if not exists metrics (
 );
 """
 
-_LOCK = threading.Lock()  # one writer per process; DuckDB itself serialises across processes
+_LOCK = threading.Lock()  # one connection at a time in this process
+LOCK_WAIT_SECONDS = 120.0
+
+
+def connect(path: Path) -> duckdb.DuckDBPyConnection:
+    """Open the catalog, waiting while another process holds DuckDB's file lock (runs are short writes)."""
+    deadline = time.monotonic() + LOCK_WAIT_SECONDS
+    delay = 0.05
+    while True:
+        try:
+            return duckdb.connect(str(path))
+        except duckdb.IOException as error:
+            if "lock" not in str(error).lower() or time.monotonic() > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(delay * 2, 1.0)
 
 
 def now() -> datetime:
@@ -68,7 +85,7 @@ class Catalog:
     @contextlib.contextmanager
     def transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
         with _LOCK:
-            con = duckdb.connect(str(self.path))
+            con = connect(self.path)
             try:
                 con.execute("begin transaction")
                 yield con
@@ -81,7 +98,7 @@ class Catalog:
 
     def query(self, sql: str, params: Sequence = ()) -> list[tuple]:
         with _LOCK:
-            con = duckdb.connect(str(self.path), read_only=False)
+            con = connect(self.path)
             try:
                 return con.execute(sql, list(params)).fetchall()
             finally:
@@ -122,7 +139,7 @@ class Catalog:
             sql += f" where policy_id in ({','.join('?' * len(policy_ids))})"
             params = list(policy_ids)
         with _LOCK:
-            con = duckdb.connect(str(self.path))
+            con = connect(self.path)
             try:
                 cursor = con.execute(sql + " order by added_at, name", params)
                 columns = [d[0] for d in cursor.description]
@@ -189,13 +206,13 @@ class Catalog:
     def start_run(self, run_id: str, config: dict) -> None:
         with self.transaction() as con:
             con.execute("delete from runs where run_id = ?", [run_id])
-            con.execute("insert into runs values (?, ?, null, 'running', ?, null)",
+            con.execute("insert into runs (run_id, started_at, status, config) values (?, ?, 'running', ?)",
                         [run_id, now(), json.dumps(config, default=str)])
 
-    def finish_run(self, run_id: str, status: str, report_dir: str | None) -> None:
+    def finish_run(self, run_id: str, status: str, report_dir: str | None, task_states: dict | None = None) -> None:
         with self.transaction() as con:
-            con.execute("update runs set finished_at = ?, status = ?, report_dir = ? where run_id = ?",
-                        [now(), status, report_dir, run_id])
+            con.execute("update runs set finished_at = ?, status = ?, report_dir = ?, task_states = ? where run_id = ?",
+                        [now(), status, report_dir, json.dumps(task_states or {}), run_id])
 
     def write_results(self, run_id: str, predictions: list[tuple], metrics: list[tuple]) -> None:
         """predictions: (policy_id, representation, value, measured); metrics: (representation, setting,

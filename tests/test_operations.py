@@ -1,0 +1,145 @@
+"""Operations with the real parts: a Prefect server on loopback, served deployments, the
+checkpoint watcher, a schedule, and a Dask LocalCluster. Each test stops what it started.
+"""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from prefect.client.orchestration import get_client
+from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
+from prefect.settings import PREFECT_API_URL, temporary_settings
+
+from deploy.server import api_url, start_server, stop
+from flows.pipeline import pipeline
+from storage.catalog import Catalog
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "configs" / "tiny.toml"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    home = tmp_path_factory.mktemp("prefect-home")
+    port = free_port()
+    process = start_server(home, port=port)
+    url = api_url(port=port)
+    env = {**os.environ, "PREFECT_API_URL": url, "PREFECT_HOME": str(home), "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
+    with temporary_settings(updates={PREFECT_API_URL: url}):
+        yield url, env
+    stop(process)
+
+
+def cli(env, *args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "flows.cli", *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def flow_runs(deployment_name: str) -> list:
+    with get_client(sync_client=True) as client:
+        deployments = client.read_deployments(deployment_filter=DeploymentFilter(name=DeploymentFilterName(any_=[deployment_name])))
+        if not deployments:
+            return []
+        return client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployments[0].id]}))
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 2.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+class Policy(torch.nn.Module):
+    def __init__(self, seed: int):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.layer = torch.nn.Linear(39, 4)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.layer(state))
+
+
+def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
+    url, env = server
+    store, watched = tmp_path / "store", tmp_path / "landing"
+    watched.mkdir()
+    warm = cli(env, "run", "--config", str(TINY), "--store", str(store), "--reports", str(tmp_path / "reports"))
+    assert warm.returncode == 0, warm.stderr[-3000:]
+
+    serving = subprocess.Popen(
+        [sys.executable, "-m", "flows.cli", "serve", "--config", str(TINY), "--store", str(store),
+         "--reports", str(tmp_path / "reports"), "--interval", "20"],
+        cwd=ROOT, env=env, stdout=open(tmp_path / "serve.log", "wb"), stderr=subprocess.STDOUT, start_new_session=True,
+    )
+    try:
+        wait_for(lambda: flow_runs("on-checkpoint") is not None and flow_runs("rerank"), 120, "the deployments")
+        # A checkpoint written under a temporary name, then renamed: announced once, when complete.
+        temporary = watched / "landed.pt.part"
+        torch.jit.script(Policy(3)).save(str(temporary))
+        os.rename(temporary, watched / "landed.pt")
+        started = time.monotonic()
+        watch = cli(env, "watch", str(watched), "--store", str(store), "--interval", "0.5", "--max-events", "1",
+                    "--duration", "60")
+        assert watch.returncode == 0 and "emitted 1 event" in watch.stdout, watch.stdout + watch.stderr[-2000:]
+
+        def triggered_and_done():
+            runs = flow_runs("on-checkpoint")
+            if any(r.state and r.state.is_failed() for r in runs):
+                raise AssertionError(f"triggered run failed; serve log:\n{(tmp_path / 'serve.log').read_text()[-4000:]}")
+            return [r for r in runs if r.state and r.state.is_completed()]
+
+        done = wait_for(triggered_and_done, 300, "the triggered flow run")
+        latency = time.monotonic() - started
+        assert len(done) == 1
+        catalog = Catalog(store)
+        (policy_id,), = catalog.query("select policy_id from policies where name = 'landed'")
+        (psi_rows,), = catalog.query("select count(*) from psi where policy_id = ?", [policy_id])
+        assert psi_rows == 4
+        ranked = catalog.query("select run_id, predicted_value from predictions where policy_id = ? and not measured",
+                               [policy_id])
+        assert ranked, "the new checkpoint has no predicted rank"
+        states = json.loads(catalog.query("select task_states from runs where run_id = ?", [ranked[-1][0]])[0][0])
+        assert states["act"] == {"Completed": 1, "Cached": 5} and states["train-psi"] == {"Completed": 4, "Cached": 20}
+        assert all(counts.get("Completed", 0) == 0 for task, counts in states.items()
+                   if task in ("collect-dataset", "make-zoo", "measure-return", "encode-view", "prepare-features"))
+        print(f"trigger-to-ranking: {latency:.1f} s")
+
+        # The 20-second schedule fires re-ranks on its own.
+        wait_for(lambda: [r for r in flow_runs("rerank") if r.state and r.state.is_completed()], 180,
+                 "a scheduled run")
+    finally:
+        stop(serving)
+
+
+def test_dask_local_cluster_gives_the_same_psi_as_threads(server, tmp_path):
+    threads = pipeline(config_path=str(TINY), store=str(tmp_path / "threads"), reports_root=str(tmp_path / "r1"))
+    dask = pipeline(config_path=str(TINY), store=str(tmp_path / "dask"), reports_root=str(tmp_path / "r2"),
+                    dask_workers=2)
+    assert dask["task_states"]["train-psi"] == {"Completed": 20}
+
+    def vectors(store):
+        rows = Catalog(store).query("select policy_id, encoder, variant, vector from psi order by all")
+        return {(p, e, v): np.array(vec) for p, e, v, vec in rows}
+
+    a, b = vectors(tmp_path / "threads"), vectors(tmp_path / "dask")
+    assert a.keys() == b.keys() and len(a) == 20
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+    assert threads["evaluation"]["rows"] == dask["evaluation"]["rows"]
