@@ -15,6 +15,8 @@ import pytest
 import torch
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
+from prefect.events.worker import EventsWorker
+from prefect.logging.handlers import APILogWorker
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from deploy.server import api_url, start_server, stop
@@ -38,9 +40,15 @@ def server(tmp_path_factory):
     process = start_server(home, port=port)
     url = api_url(port=port)
     env = {**os.environ, "PREFECT_API_URL": url, "PREFECT_HOME": str(home), "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
-    with temporary_settings(updates={PREFECT_API_URL: url}):
-        yield url, env
-    stop(process)
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: url}):
+            yield url, env
+            # Send queued logs and events while the server is still up: at interpreter exit,
+            # Prefect would otherwise wait forever for a server that is gone.
+            APILogWorker.drain_all(timeout=60)
+            EventsWorker.drain_all(timeout=60)
+    finally:
+        stop(process)
 
 
 def cli(env, *args, timeout=600):
