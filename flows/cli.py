@@ -19,6 +19,7 @@ from pi2vec_core.zoo import ZooConfig, make_zoo
 from flows.pipeline import pipeline
 from pi2vec_core.pipeline_config import load_config
 from storage.catalog import Catalog
+from storage.files import StoreError, ensure_store
 from storage.datasets import read_manifest, write_dataset
 from storage.reports import HEADERS, results_table
 from storage.zoo import read_zoo, write_zoo, zoo_directory
@@ -139,13 +140,20 @@ def checked_config(path: Path | None) -> Path:
     return path
 
 
+def checked_store(store: Path | None) -> Path:
+    try:
+        return ensure_store(store or default_store())
+    except StoreError as error:
+        raise typer.BadParameter(str(error), param_hint="--store") from None
+
+
 def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra: list[str],
                   dask_address: str | None, dask_workers: int | None) -> dict:
     started = time.perf_counter()
     try:
         result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports), refresh=refresh,
                           extra_checkpoints=extra, dask_address=dask_address, dask_workers=dask_workers)
-    except ValueError as error:
+    except (ValueError, FileNotFoundError, RuntimeError) as error:
         typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
     evaluation = result["evaluation"]
@@ -180,7 +188,7 @@ def run(
     dask_workers: int = typer.Option(None, min=1, help="run ψ training on a local Dask cluster of N processes"),
 ):
     """Run the pipeline (only what changed since the last run is recomputed) and print the results."""
-    run_and_print(checked_config(config), store or default_store(), reports, refresh, [], dask_address, dask_workers)
+    run_and_print(checked_config(config), checked_store(store), reports, refresh, [], dask_address, dask_workers)
 
 
 @app.command()
@@ -189,7 +197,7 @@ def add(
     config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
 ):
     """Register checkpoints, run only their branches, and re-rank."""
-    config_path, store = checked_config(config), store or default_store()
+    config_path, store = checked_config(config), checked_store(store)
     catalog = Catalog(store)
     registered = []
     for checkpoint in checkpoints:

@@ -17,17 +17,17 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from prefect import flow
+from prefect import flow, get_run_logger
 from prefect.futures import PrefectFuture
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from pi2vec_core.pipeline_config import PipelineConfig, encoder_label, load_config
 from pi2vec_core.policies import policy_identity
 from storage.catalog import Catalog
-from storage.files import sha256_json
+from storage.files import ensure_store, sha256_json, store_lock
 from storage.zoo import read_sidecar
 from tasks.common import in_store
-from tasks.data import build_zoo, collect_dataset, measure_return
+from tasks.data import build_zoo, collect_dataset, measure_return, verify
 from tasks.evaluate import evaluate
 from tasks.features import STATE_VIEW, encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcome, register_policy, train_fqe, train_psi
@@ -98,6 +98,11 @@ def domain_stage(store: str, config: PipelineConfig, refresh: bool) -> tuple:
     for key, value in results.items():
         if isinstance(value, Exception):
             raise value
+    verified = verify.submit(dataset_path=results["dataset"]["path"])
+    verified._task_name = verify.name
+    checked = ledger.settle({"verify": verified})["verify"]
+    if isinstance(checked, Exception):
+        raise checked
     members = [{**m, "kind": m["metadata"].get("kind", "zoo"), "measure": True} for m in results["zoo"]]
     for checkpoint in config.checkpoints:
         is_spec = checkpoint.startswith("expert:")
@@ -167,21 +172,27 @@ def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: b
             views[(label, view)] = submit(ledger, encode_view, store, refresh, store=store, dataset_path=dataset["path"],
                                           dataset_sha=dataset["sha"], encoder=encoder.to_dict(), view=view)
     encoded = ledger.settle(views)
-    for key, value in encoded.items():
+    failures = {}
+    for (label, view), value in encoded.items():
         if isinstance(value, Exception):
-            raise value
+            failures[f"encoder {label}"] = f"{view}: {value}"
+    usable = [e for e in config.encoders if f"encoder {encoder_label(e)}" not in failures]
     prepared = {
         encoder_label(e): submit(ledger, prepare_features, store, refresh, store=store, dataset_key=dataset["key"],
                                  encoder=e.to_dict(),
                                  views=[v for (label, _), v in encoded.items() if label == encoder_label(e)],
                                  pca_components=config.features.pca_components)
-        for e in config.encoders
+        for e in usable
     }
-    ready = ledger.settle(prepared)
-    for value in ready.values():
+    ready = {}
+    for label, value in ledger.settle(prepared).items():
         if isinstance(value, Exception):
-            raise value
-    return ready, ledger.summary()
+            failures[f"encoder {label}"] = str(value)
+        else:
+            ready[label] = value
+    if not ready:
+        raise RuntimeError(f"every encoder failed: {failures}")
+    return ready, failures, ledger.summary()
 
 
 @flow(name="training", validate_parameters=False)
@@ -235,7 +246,7 @@ def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: l
 
 @flow(name="evaluation", validate_parameters=False)
 def evaluation_stage(store: str, reports_root: str, run_id: str, config: PipelineConfig, dataset: dict,
-                     policies: list[dict], features: dict[str, dict]) -> tuple:
+                     policies: list[dict], features: dict[str, dict], failures: dict[str, str]) -> tuple:
     ledger = Ledger()
     labels = {f"{label}/{variant}": phi for label, phi in features.items() for variant in config.features.variants}
     summary = [{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]} for p in policies]
@@ -246,7 +257,7 @@ def evaluation_stage(store: str, reports_root: str, run_id: str, config: Pipelin
     result = ledger.settle({"evaluation": evaluation_future})["evaluation"]
     if isinstance(result, Exception):
         raise result
-    report_future = report.submit(reports_root=reports_root, run_id=run_id, evaluation=result)
+    report_future = report.submit(reports_root=reports_root, run_id=run_id, evaluation={**result, "failures": failures})
     report_future._task_name = report.name
     directory = ledger.settle({"report": report_future})["report"]
     if isinstance(directory, Exception):
@@ -260,8 +271,18 @@ def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = 
              dask_address: str | None = None, dask_workers: int | None = None) -> dict:
     """Run everything for one config; only what changed since the last run is recomputed."""
     config = load_config(config_path)
-    store = str(Path(store).resolve())
+    store = str(ensure_store(Path(store).resolve()))
+    logger = get_run_logger()
+    with store_lock(store, on_wait=lambda holder: logger.warning(
+            "waiting for another pi2vec run on %s (%s) to finish", store, holder)):
+        return _run_locked(config, config_path, store, reports_root, run_id, refresh, extra_checkpoints,
+                           dask_address, dask_workers)
+
+
+def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra_checkpoints, dask_address,
+                dask_workers) -> dict:
     catalog = Catalog(store)
+    catalog.mark_interrupted_runs()  # we hold the lock: any 'running' run was killed
     registered = catalog.checkpoints()
     checkpoints = tuple(dict.fromkeys([*config.checkpoints, *registered, *(extra_checkpoints or [])]))
     config = PipelineConfig(**{**vars(config), "checkpoints": checkpoints})
@@ -273,7 +294,8 @@ def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = 
         ledger.merge(states)
         policies, actions, failures, states = policies_stage(store, config, dataset, members, refresh)
         ledger.merge(states)
-        features, states = features_stage(store, config, dataset, refresh)
+        features, encoder_failures, states = features_stage(store, config, dataset, refresh)
+        failures.update(encoder_failures)
         ledger.merge(states)
         runner = training_task_runner(dask_address, dask_workers)
         trained, states = training_stage.with_options(task_runner=runner)(
@@ -286,7 +308,8 @@ def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = 
                 catalog.mark_failed(policy["policy_id"], error)
                 policies.remove(policy)
         ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained, refresh))
-        evaluation, directory, states = evaluation_stage(store, reports_root, run_id, config, dataset, policies, features)
+        evaluation, directory, states = evaluation_stage(store, reports_root, run_id, config, dataset, policies, features,
+                                                         failures)
         ledger.merge(states)
     except BaseException:
         catalog.finish_run(run_id, "failed", None, ledger.summary())

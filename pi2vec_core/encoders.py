@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -33,6 +34,10 @@ from pi2vec_core.validation import check_finite, check_rank
 ENCODER_NAMES = ("state", "random", "clip", "vit")
 VARIANTS = ("phi", "delta")
 RANDOM_INIT = "none"  # explicit request for random weights (tests, ablations)
+
+# Heavy optional imports happen on first use; two threads importing torchvision/open_clip
+# at once deadlock or see half-initialised modules, so first imports are serialised.
+_IMPORT_LOCK = threading.Lock()
 
 DEFAULT_MODELS = {
     "random": "resnet50",
@@ -205,7 +210,8 @@ class RandomResNetEncoder(TorchImageEncoder):
     """A randomly initialised torchvision ResNet (default ResNet-50), penultimate features."""
 
     def __init__(self, config: EncoderConfig):
-        import torchvision
+        with _IMPORT_LOCK:
+            import torchvision
 
         architecture = config.resolved_model
         if not hasattr(torchvision.models, architecture):
@@ -229,7 +235,8 @@ class ClipEncoder(TorchImageEncoder):
     """open_clip image embeddings (unnormalised), from a pretrained tag or a local checkpoint."""
 
     def __init__(self, config: EncoderConfig):
-        import open_clip
+        with _IMPORT_LOCK:
+            import open_clip
 
         model_name, weights = config.resolved_model, config.resolved_weights
         if model_name not in open_clip.list_models():
@@ -252,7 +259,8 @@ class VitEncoder(TorchImageEncoder):
     """timm Vision Transformer pooled features (classifier removed)."""
 
     def __init__(self, config: EncoderConfig):
-        import timm
+        with _IMPORT_LOCK:
+            import timm
 
         model_name, weights = config.resolved_model, config.resolved_weights
         if not timm.is_model(model_name):

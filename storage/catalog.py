@@ -203,6 +203,13 @@ class Catalog:
 
     # -- runs, predictions, metrics ---------------------------------------------------------
 
+    def mark_interrupted_runs(self) -> int:
+        """Runs left 'running' by a killed process (call while holding the store lock)."""
+        with self.transaction() as con:
+            (count,), = con.execute("select count(*) from runs where status = 'running'").fetchall()
+            con.execute("update runs set status = 'interrupted' where status = 'running'")
+            return count
+
     def start_run(self, run_id: str, config: dict) -> None:
         with self.transaction() as con:
             con.execute("delete from runs where run_id = ?", [run_id])

@@ -81,3 +81,53 @@ def atomic_directory(path: str | Path) -> Iterator[Path]:
 def write_json(path: str | Path, value) -> None:
     with atomic_file(path, "w") as handle:
         json.dump(value, handle, indent=2, sort_keys=True, default=str)
+
+
+class StoreError(ValueError):
+    """The store directory cannot be used; the message says which and how to fix it."""
+
+
+def ensure_store(store: str | Path) -> Path:
+    """Create the store if missing and prove it writable with a probe file."""
+    store = Path(store)
+    try:
+        store.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise StoreError(f"store {str(store)!r} cannot be created ({error.strerror}): pass --store DIR "
+                         "(or set PI2VEC_STORE) to a writable directory") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe.", dir=store)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        raise StoreError(f"store {str(store)!r} is not writable ({error.strerror}): fix its permissions or pass "
+                         "--store DIR (or set PI2VEC_STORE) to a writable directory") from None
+    return store
+
+
+@contextlib.contextmanager
+def store_lock(store: str | Path, on_wait=None) -> Iterator[None]:
+    """Hold ``<store>/.pi2vec.lock`` exclusively for a run; a second run waits for the first.
+
+    The kernel drops the lock when its process dies (kill -9 included), so it never goes stale.
+    """
+    import fcntl
+
+    path = Path(store) / ".pi2vec.lock"
+    with open(path, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            if on_wait is not None:
+                on_wait(holder)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()}\n")
+        handle.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)

@@ -39,6 +39,10 @@ def markdown(run_id: str, evaluation: dict) -> str:
                   for i, r in enumerate(evaluation["ranking"], 1)]
     else:
         lines.append("No unmeasured checkpoints: add some with `pi2vec add CHECKPOINT`.")
+    failures = evaluation.get("failures") or {}
+    if failures:
+        lines += ["", "## Failed", "", "| policy or encoder | error |", "|---|---|"]
+        lines += [f"| {name} | {error.replace('|', '/')} |" for name, error in sorted(failures.items())]
     return "\n".join(lines) + "\n"
 
 
@@ -49,6 +53,10 @@ def html_page(run_id: str, evaluation: dict) -> str:
         f"<tr><td>{i}</td><td>{html.escape(r['name'])}</td><td>{r['predicted_return']:.1f}</td>"
         f"<td>{html.escape(r['representation'])}</td></tr>" for i, r in enumerate(evaluation["ranking"], 1)
     ) or "<tr><td colspan=4>no unmeasured checkpoints</td></tr>"
+    failures = evaluation.get("failures") or {}
+    failed = ("<h2>Failed</h2><table><tr><th>policy or encoder</th><th>error</th></tr>" + "".join(
+        f"<tr><td>{html.escape(n)}</td><td>{html.escape(e)}</td></tr>" for n, e in sorted(failures.items()))
+        + "</table>") if failures else ""
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>pi2vec run {html.escape(run_id)}</title>"
         "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
@@ -56,7 +64,7 @@ def html_page(run_id: str, evaluation: dict) -> str:
         f"<h1>pi2vec run {html.escape(run_id)}</h1><p>Setting: {html.escape(evaluation['setting'])}</p>"
         f"<table><tr>{head}</tr>{body}</table><img src='scatter.png'><img src='metrics.png'>"
         f"<h2>Predicted ranking of unmeasured checkpoints</h2><table><tr><th>rank</th><th>checkpoint</th>"
-        f"<th>predicted return</th><th>representation</th></tr>{ranking}</table></body></html>"
+        f"<th>predicted return</th><th>representation</th></tr>{ranking}</table>{failed}</body></html>"
     )
 
 

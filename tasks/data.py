@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from prefect import task
+from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.collection import DatasetConfig, rollout
 from pi2vec_core.policies import load_policy
 from pi2vec_core.zoo import ZooConfig, make_zoo
-from storage.datasets import read_manifest, write_dataset
+from storage.datasets import read_manifest, verify_dataset, write_dataset
 from storage.files import sha256_json
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress
@@ -22,6 +23,13 @@ def collect_dataset(store: str, dataset: dict) -> dict:
     path = write_dataset(store, config, progress=progress.update)
     manifest = read_manifest(path)
     return {"path": str(path), "key": config.key, "sha": sha256_json(manifest["files"]), "rows": manifest["rows"]}
+
+
+@task(name="verify-dataset", cache_policy=NO_CACHE)
+def verify(dataset_path: str) -> str:
+    """Re-hash every dataset file against its manifest (a cached run must not read changed data)."""
+    verify_dataset(dataset_path)
+    return dataset_path
 
 
 @task(name="make-zoo")

@@ -120,3 +120,20 @@ def test_random_encoders_built_concurrently_get_their_seeds_weights():
     with ThreadPoolExecutor(4) as pool:
         fingerprints = list(pool.map(lambda _: build_encoder(config).fingerprint, range(4)))
     assert fingerprints == [alone] * 4
+
+
+def test_first_imports_from_several_threads_do_not_deadlock():
+    import subprocess
+    import sys
+
+    code = (
+        "from concurrent.futures import ThreadPoolExecutor\n"
+        "from pi2vec_core.encoders import EncoderConfig, build_encoder\n"
+        "configs = [EncoderConfig('random', model='resnet18'), EncoderConfig('clip', weights='none'),\n"
+        "           EncoderConfig('vit', model='vit_tiny_patch16_224.augreg_in21k_ft_in1k', weights='none')]\n"
+        "with ThreadPoolExecutor(3) as pool:\n"
+        "    print(sorted(e.output_dim for e in pool.map(build_encoder, configs)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[192, 512, 512]"
