@@ -77,7 +77,7 @@ def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
 def test_rerun_is_all_cache_hits(store, first):
     again = run(store)
     for task, states in again["task_states"].items():
-        if task not in ("evaluate", "report"):
+        if task not in ("verify-dataset", "evaluate", "report"):  # these run every time by design
             assert states.get("Completed", 0) == 0, (task, states)
 
 
