@@ -12,8 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import pytest
 import torch
 
 from storage.catalog import Catalog

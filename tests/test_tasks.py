@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from pi2vec_core.pipeline_config import load_config
 from pi2vec_core.policies import PolicyLoadError, policy_identity
