@@ -1,5 +1,8 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
+import torch
 
 
 class FiniteMDP:
@@ -50,3 +53,20 @@ class FiniteMDP:
 @pytest.fixture(scope="session")
 def mdp():
     return FiniteMDP()
+
+
+class Policy(torch.nn.Module):
+    """A tiny valid TorchScript checkpoint: obs [B, 39] -> tanh(linear) [B, 4]."""
+
+    def __init__(self, seed: int):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.layer = torch.nn.Linear(39, 4)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.layer(state))
+
+
+def save_checkpoint(path: Path, seed: int) -> str:
+    torch.jit.script(Policy(seed)).save(str(path))
+    return str(path)

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
 from prefect.events.worker import EventsWorker
@@ -21,6 +20,7 @@ from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from deploy.server import api_url, start_server, stop
 from flows.pipeline import pipeline
+from conftest import save_checkpoint
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,16 +74,6 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 2.0):
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
-class Policy(torch.nn.Module):
-    def __init__(self, seed: int):
-        super().__init__()
-        torch.manual_seed(seed)
-        self.layer = torch.nn.Linear(39, 4)
-
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.layer(state))
-
-
 def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
     url, env = server
     store, watched = tmp_path / "store", tmp_path / "landing"
@@ -100,7 +90,7 @@ def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
         wait_for(lambda: flow_runs("on-checkpoint") is not None and flow_runs("rerank"), 120, "the deployments")
         # A checkpoint written under a temporary name, then renamed: announced once, when complete.
         temporary = watched / "landed.pt.part"
-        torch.jit.script(Policy(3)).save(str(temporary))
+        save_checkpoint(temporary, seed=3)
         os.rename(temporary, watched / "landed.pt")
         started = time.monotonic()
         watch = cli(env, "watch", str(watched), "--store", str(store), "--interval", "0.5", "--max-events", "1",

@@ -8,10 +8,10 @@ encoder config reruns only that encoder's branch. A broken checkpoint fails alon
 from pathlib import Path
 
 import pytest
-import torch
 from prefect.testing.utilities import prefect_test_harness
 
 from flows.pipeline import pipeline
+from conftest import save_checkpoint
 from storage.catalog import Catalog
 
 TINY = Path(__file__).parent / "configs" / "tiny.toml"
@@ -27,21 +27,6 @@ def prefect_server():
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     return tmp_path_factory.mktemp("store with space")
-
-
-class Policy(torch.nn.Module):
-    def __init__(self, seed: int):
-        super().__init__()
-        torch.manual_seed(seed)
-        self.layer = torch.nn.Linear(39, 4)
-
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.layer(state))
-
-
-def save_checkpoint(path: Path, seed: int) -> str:
-    torch.jit.script(Policy(seed)).save(str(path))
-    return str(path)
 
 
 def run(store, config=TINY, extra=()):
