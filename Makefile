@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # Offscreen MuJoCo rendering: EGL (preferred) and OSMesa (fallback).
 DEBIAN_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
 
-.PHONY: run test setup system-packages server clean
+.PHONY: run test setup system-packages server bench-d3rlpy clean
 
 setup: system-packages $(STAMP)
 
@@ -36,6 +36,11 @@ server: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Benchmark extra only (bench/fqe_vs_d3rlpy.py): d3rlpy pins gymnasium 1.0, so it gets its own venv.
+bench-d3rlpy:
+	test -x .venv-d3rlpy/bin/python || $(PYTHON) -m venv .venv-d3rlpy
+	.venv-d3rlpy/bin/pip install -q torch==2.14.1 d3rlpy==2.8.1
 
 clean:
 	rm -rf $(VENV) pi2vec-store reports

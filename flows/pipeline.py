@@ -72,6 +72,13 @@ def submit(ledger: Ledger, task, results_store: str, refresh: bool, **kwargs) ->
     return future
 
 
+def submit_uncached(task, **kwargs) -> PrefectFuture:
+    """Submit a task that runs every time (catalog writes, verification, evaluation)."""
+    future = task.submit(**kwargs)
+    future._task_name = task.name
+    return future
+
+
 def new_run_id() -> str:
     return f"{datetime.now():%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
 
@@ -98,8 +105,7 @@ def domain_stage(store: str, config: PipelineConfig, refresh: bool) -> tuple:
     for key, value in results.items():
         if isinstance(value, Exception):
             raise value
-    verified = verify.submit(dataset_path=results["dataset"]["path"])
-    verified._task_name = verify.name
+    verified = submit_uncached(verify, dataset_path=results["dataset"]["path"])
     checked = ledger.settle({"verify": verified})["verify"]
     if isinstance(checked, Exception):
         raise checked
@@ -200,7 +206,7 @@ def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: 
                    features: dict[str, dict], refresh: bool) -> tuple:
     """ψ for every (policy, encoder, variant) and FQE per policy, bounded by the task runner's workers."""
     ledger = Ledger()
-    successor, seed = config.successor.to_dict(), config.evaluation.canonical_seed
+    successor, canonical = config.successor.to_dict(), config.evaluation.canonical
     psi_futures, fqe_futures = {}, {}
     for policy in policies:
         pid = policy["policy_id"]
@@ -209,11 +215,11 @@ def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: 
                 psi_futures[(pid, f"{label}/{variant}")] = submit(
                     ledger, train_psi, store, refresh, store=store, policy_id=pid, dataset_path=dataset["path"],
                     dataset_sha=dataset["sha"], features=phi, actions=actions[pid], variant=variant,
-                    successor=successor, canonical_seed=seed)
+                    successor=successor, canonical=canonical)
         if config.evaluation.fqe:
             fqe_futures[pid] = submit(ledger, train_fqe, store, refresh, store=store, policy_id=pid,
                                       dataset_path=dataset["path"], dataset_sha=dataset["sha"], actions=actions[pid],
-                                      successor=successor, canonical_seed=seed)
+                                      successor=successor, canonical=canonical)
     trained, fqe = ledger.settle(psi_futures), ledger.settle(fqe_futures)
     out = {}
     for policy in policies:
@@ -229,13 +235,15 @@ def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: 
 
 @flow(name="catalog", validate_parameters=False)
 def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[dict], actions: dict[str, dict],
-                  trained: dict[str, dict], refresh: bool) -> dict:
+                  trained: dict[str, dict]) -> dict:
+    """Ψ, Actions and FQE rows of this run's D_can into DuckDB (every run: the catalog is the truth)."""
     ledger = Ledger()
+    key, canonical = config.evaluation.catalog_key(dataset["key"]), config.evaluation.canonical
     futures = {
-        p["policy_id"]: submit(ledger, aggregate, store, refresh, store=store, policy_id=p["policy_id"],
-                               dataset_key=dataset["key"], dataset_path=dataset["path"], actions=actions[p["policy_id"]],
-                               canonical_seed=config.evaluation.canonical_seed, psi=trained[p["policy_id"]]["psi"],
-                               fqe=trained[p["policy_id"]]["fqe"])
+        p["policy_id"]: submit_uncached(aggregate, store=store, policy_id=p["policy_id"], dataset_key=key,
+                                        dataset_path=dataset["path"], actions=actions[p["policy_id"]],
+                                        canonical=canonical, psi=trained[p["policy_id"]]["psi"],
+                                        fqe=trained[p["policy_id"]]["fqe"])
         for p in policies
     }
     for value in ledger.settle(futures).values():
@@ -250,15 +258,15 @@ def evaluation_stage(store: str, reports_root: str, run_id: str, config: Pipelin
     ledger = Ledger()
     labels = {f"{label}/{variant}": phi for label, phi in features.items() for variant in config.features.variants}
     summary = [{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]} for p in policies]
-    evaluation_future = evaluate.submit(store=store, run_id=run_id, setting=config.zoo.task, dataset=dataset,
+    evaluation_future = submit_uncached(evaluate, store=store, run_id=run_id, setting=config.zoo.task, dataset=dataset,
+                                        catalog_key=config.evaluation.catalog_key(dataset["key"]),
                                         policies=summary, features=labels, evaluation=vars(config.evaluation),
                                         gamma=config.successor.gamma)
-    evaluation_future._task_name = evaluate.name
     result = ledger.settle({"evaluation": evaluation_future})["evaluation"]
     if isinstance(result, Exception):
         raise result
-    report_future = report.submit(reports_root=reports_root, run_id=run_id, evaluation={**result, "failures": failures})
-    report_future._task_name = report.name
+    report_future = submit_uncached(report, reports_root=reports_root, run_id=run_id,
+                                    evaluation={**result, "failures": failures})
     directory = ledger.settle({"report": report_future})["report"]
     if isinstance(directory, Exception):
         raise directory
@@ -307,7 +315,7 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
                 failures[policy["name"]] = error
                 catalog.mark_failed(policy["policy_id"], error)
                 policies.remove(policy)
-        ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained, refresh))
+        ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained))
         evaluation, directory, states = evaluation_stage(store, reports_root, run_id, config, dataset, policies, features,
                                                          failures)
         ledger.merge(states)

@@ -17,11 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from pi2vec_core.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
+from pi2vec_core.policies import load_policy
 
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    """The offline dataset D: scripted-expert demonstrations with action noise.
+    """The offline dataset D: demonstrations (or one policy's trajectories) with action noise.
 
     Attributes:
       tasks: Metaworld v3 task names.
@@ -31,6 +32,9 @@ class DatasetConfig:
       resolution: image side in pixels.
       action_noise: std of the Gaussian added to the expert's action (coverage beyond the expert).
       seed: base seed of episode seeds and noise.
+      behaviour: who acts: "expert" (the scripted expert: demonstrations) or a policy reference
+        (TorchScript path or expert spec) whose trajectories make the dataset (the paper's
+        "trajectories" dataset). A path is keyed by its name: give a new name to new weights.
     """
 
     tasks: tuple[str, ...] = ("assembly-v3",)
@@ -40,6 +44,7 @@ class DatasetConfig:
     resolution: int = 224
     action_noise: float = 0.1
     seed: int = 0
+    behaviour: str = "expert"
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -54,6 +59,8 @@ class DatasetConfig:
             raise ValueError(f"DatasetConfig.action_noise={self.action_noise}: must be >= 0")
         if self.resolution < 8:
             raise ValueError(f"DatasetConfig.resolution={self.resolution}: must be at least 8 pixels")
+        if not self.behaviour:
+            raise ValueError('DatasetConfig.behaviour is empty: use "expert" or a policy checkpoint path')
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -134,25 +141,36 @@ def run_episode(
     )
 
 
+def behaviour_policy(config: DatasetConfig, task: str) -> Callable[[np.ndarray], np.ndarray]:
+    """One observation [39] -> action [4] of whoever collects the dataset (before noise)."""
+    if config.behaviour == "expert":
+        expert = scripted_expert(task)
+        return lambda observation: expert.get_action(observation.astype(np.float64))
+    try:
+        policy = load_policy(config.behaviour)
+    except (FileNotFoundError, ValueError) as error:
+        raise ValueError(f"dataset.behaviour={config.behaviour!r}: {error}") from None
+    return lambda observation: policy.act(observation[None])[0]
+
+
 def collect_demonstrations(config: DatasetConfig, progress: Callable[[int, int], None] | None = None) -> Iterator[Episode]:
-    """Yield the dataset's episodes, task by task: the scripted expert plus seeded noise."""
+    """Yield the dataset's episodes, task by task: the behaviour policy plus seeded noise."""
     total = len(config.tasks) * config.episodes_per_task
     done = 0
     render = bool(config.cameras)
     for task_index, task in enumerate(config.tasks):
+        behaviour = behaviour_policy(config, task)
         env = MetaworldEnv(
             EnvConfig(task, config.cameras or DEFAULT_CAMERAS, config.resolution, max_episode_steps=config.horizon),
             render=render,
         )
-        expert = scripted_expert(task)
         try:
             for index in range(config.episodes_per_task):
                 seed = episode_seed(config.seed, task_index, index)
                 rng = np.random.default_rng(seed)
 
                 def act(observation, rng=rng):
-                    action = expert.get_action(observation.astype(np.float64))
-                    return action + config.action_noise * rng.standard_normal(ACTION_DIM)
+                    return behaviour(observation) + config.action_noise * rng.standard_normal(ACTION_DIM)
 
                 obs, actions, rewards, successes, frames = run_episode(env, act, seed, config.horizon, render)
                 views = {}

@@ -6,7 +6,7 @@
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper") and SFConfig overrides
-    [evaluation]  folds, repeats, seed, canonical_seed, alpha, fqe, offline
+    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, fqe, offline
 """
 
 from __future__ import annotations
@@ -53,14 +53,22 @@ class FeatureStageConfig:
             raise ValueError(f"features.variants={list(self.variants)}: choose from {list(VARIANTS)}")
 
 
+CANONICAL_STATES = ("uniform", "first")
+
+
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """Attributes: CV folds/repeats/seed, D_can seed, ridge alpha, and which baselines run."""
+    """Attributes: CV folds/repeats/seed, D_can seed and sampling, ridge alpha, and which baselines run.
+
+    ``canonical_states``: "uniform" (one state per trajectory at random, the paper's default) or
+    "first" (each trajectory's first state: the paper's coverage ablation).
+    """
 
     folds: int = 3
     repeats: int = 10
     seed: int = 0
     canonical_seed: int = 0
+    canonical_states: str = "uniform"
     alpha: float = 1.0
     fqe: bool = True
     offline: bool = True
@@ -72,6 +80,17 @@ class EvaluationConfig:
             raise ValueError(f"evaluation.repeats={self.repeats}: must be at least 1")
         if self.alpha < 0:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
+        if self.canonical_states not in CANONICAL_STATES:
+            raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
+
+    @property
+    def canonical(self) -> dict:
+        """How D_can is drawn, as the training and aggregation tasks take it."""
+        return {"seed": self.canonical_seed, "first_state_only": self.canonical_states == "first"}
+
+    def catalog_key(self, dataset_key: str) -> str:
+        """Key of this D_can's Ψ/baseline rows: a store may hold several D_can of one dataset."""
+        return f"{dataset_key}-{'first' if self.canonical_states == 'first' else f'u{self.canonical_seed}'}"
 
 
 @dataclass(frozen=True)

@@ -24,18 +24,19 @@ def psi_name(label: str) -> str:
 
 @task(name="evaluate")
 def evaluate(
-    store: str, run_id: str, setting: str, dataset: dict, policies: list[dict], features: dict[str, dict],
-    evaluation: dict, gamma: float,
+    store: str, run_id: str, setting: str, dataset: dict, catalog_key: str, policies: list[dict],
+    features: dict[str, dict], evaluation: dict, gamma: float,
 ) -> dict:
     """Metrics of every representation on the measured policies; predicted returns of the others.
 
     ``policies``: dicts with policy_id, name and measured_return (None = unmeasured).
     ``features``: "<encoder>/<variant>" -> the reduced φ file that Ψ was trained on.
+    ``catalog_key``: which D_can's Ψ and baseline rows to read.
     """
     catalog = Catalog(store)
     ids = [p["policy_id"] for p in policies]
-    psi = catalog.psi_vectors(dataset["key"], ids)
-    baselines = catalog.baseline_vectors(dataset["key"], ids)
+    psi = catalog.psi_vectors(catalog_key, ids)
+    baselines = catalog.baseline_vectors(catalog_key, ids)
     measured = [p for p in policies if p["measured_return"] is not None]
     unmeasured = [p for p in policies if p["measured_return"] is None]
     if len(measured) < evaluation["folds"]:
@@ -51,7 +52,7 @@ def evaluate(
             raise ValueError(f"no stored representation for {missing}: rerun with --refresh to rebuild the catalog")
         return np.array([vectors[p["policy_id"]] for p in group], dtype=np.float64)
 
-    labels = sorted(psi)
+    labels = sorted(k for k in psi if f"{k[0]}/{k[1]}" in features)  # rows of encoders no longer configured stay out
     fitted = {ACTIONS: matrix(baselines["actions"], measured)}
     new = {ACTIONS: matrix(baselines["actions"], unmeasured)} if unmeasured else {}
     for encoder, variant in labels:

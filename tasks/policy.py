@@ -32,24 +32,25 @@ def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_s
     return {"path": str(out), "sha": write_matrix(out, actions, "action", {"policy": policy_id})}
 
 
-def _dataset_arrays(dataset_path: str, canonical_seed: int):
+def _dataset_arrays(dataset_path: str, canonical: dict):
+    """The dataset's columns and D_can (``canonical``: seed, first_state_only)."""
     steps = read_steps(dataset_path)
-    canonical = sample_canonical_states(steps["episode"], canonical_seed)
-    return steps, canonical
+    rows = sample_canonical_states(steps["episode"], canonical["seed"], canonical["first_state_only"])
+    return steps, rows
 
 
 @task(name="train-psi")
 def train_psi(
     store: str, policy_id: str, dataset_path: str, dataset_sha: str, features: dict, actions: dict,
-    variant: str, successor: dict, canonical_seed: int,
+    variant: str, successor: dict, canonical: dict,
 ) -> dict:
     """Train ψ_π for one (policy, encoder, variant) and return Ψ_π over D_can."""
     config = SFConfig.from_dict(successor)
-    steps, canonical = _dataset_arrays(dataset_path, canonical_seed)
+    steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
     phi = read_matrix(features["path"], "phi")
     result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
-                             variant, config, canonical)
-    key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical_seed])[:16]
+                             variant, config, canonical_rows)
+    key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
         torch.save(model_checkpoint(result.model), handle)
@@ -59,28 +60,32 @@ def train_psi(
 
 @task(name="train-fqe")
 def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, actions: dict,
-              successor: dict, canonical_seed: int) -> dict:
+              successor: dict, canonical: dict) -> dict:
     """Scalar FQE baseline: the policy's estimated discounted value over D_can."""
     config = SFConfig.from_dict({**successor, "head": "mean"})
-    steps, canonical = _dataset_arrays(dataset_path, canonical_seed)
+    steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
     observations = steps["observation"]
     statistics = StateStatistics.from_observations(observations)
     inputs = (observations - statistics.mean) / statistics.std
     value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
-                             read_matrix(actions["path"], "action"), config, canonical)
+                             read_matrix(actions["path"], "action"), config, canonical_rows)
     return {"value": value}
 
 
-@task(name="aggregate")
-def aggregate(store: str, policy_id: str, dataset_key: str, dataset_path: str, actions: dict, canonical_seed: int,
+@task(name="aggregate", cache_policy=NO_CACHE)
+def aggregate(store: str, policy_id: str, dataset_key: str, dataset_path: str, actions: dict, canonical: dict,
               psi: dict[str, dict], fqe: dict | None) -> int:
-    """Write the policy's Ψ (one per encoder/variant), Actions and FQE rows into DuckDB."""
+    """Write the policy's Ψ (one per encoder/variant), Actions and FQE rows into DuckDB.
+
+    Uncached, like register-policy: a config switched back to an earlier one must rewrite the
+    rows that the run in between replaced (the catalog holds one Ψ per key, the current one).
+    """
     catalog = Catalog(store)
     for label, trained in psi.items():
         encoder, variant = label.split("/")
         catalog.upsert_psi(policy_id, encoder, variant, dataset_key, trained["sf_key"], trained["psi"])
-    _, canonical = _dataset_arrays(dataset_path, canonical_seed)
-    vector = policy_actions_representation(read_matrix(actions["path"], "action"), canonical)
+    _, canonical_rows = _dataset_arrays(dataset_path, canonical)
+    vector = policy_actions_representation(read_matrix(actions["path"], "action"), canonical_rows)
     catalog.upsert_baseline(policy_id, "actions", dataset_key, vector.tolist())
     if fqe is not None:
         catalog.upsert_baseline(policy_id, "fqe", dataset_key, [fqe["value"]])

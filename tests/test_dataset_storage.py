@@ -111,3 +111,22 @@ def test_dataset_config_rejects_impossible_values():
     with pytest.raises(ValueError, match="unknown Metaworld task"):
         DatasetConfig(tasks=("nope-v3",))
     assert DatasetConfig().key == DatasetConfig().key != DatasetConfig(seed=1).key
+
+
+def test_a_policy_can_collect_the_dataset(tmp_path):
+    """dataset.behaviour = a checkpoint: the dataset's actions are that policy's (no noise here)."""
+    from conftest import save_checkpoint
+    from pi2vec_core.policies import load_policy
+
+    reference = save_checkpoint(tmp_path / "behaviour.pt", seed=3)
+    config = DatasetConfig(("drawer-open-v3",), 1, 6, (), 16, 0.0, 0, behaviour=reference)
+    (episode,) = collect_demonstrations(config)
+    expected = load_policy(reference).act(episode.observations[:-1])
+    np.testing.assert_allclose(episode.actions[:-1], np.clip(expected, -1, 1), atol=1e-6)
+    assert config.key != DatasetConfig(("drawer-open-v3",), 1, 6, (), 16, 0.0, 0).key
+
+
+def test_a_missing_behaviour_policy_is_named(tmp_path):
+    config = DatasetConfig(("drawer-open-v3",), 1, 6, (), 16, 0.0, 0, behaviour=str(tmp_path / "gone.pt"))
+    with pytest.raises(ValueError, match=r"dataset.behaviour=.*gone.pt.*does not exist"):
+        list(collect_demonstrations(config))

@@ -34,6 +34,8 @@ def test_shipped_configs_parse():
         ({"features": {"variants": ["sum"]}}, "features.variants"),
         ({"zoo": {"bc_runs": [{"episodes": 1}]}}, r"zoo\.bc_runs\[0\]"),
         ({"dataset": {"cameras": []}, "encoders": [{"name": "random"}]}, "needs images"),
+        ({"evaluation": {"canonical_states": "last"}}, r"evaluation.canonical_states='last': choose from \['uniform', 'first'\]"),
+        ({"dataset": {"behaviour": ""}}, "behaviour is empty"),
     ],
 )
 def test_bad_config_names_the_key_and_the_fix(values, message):
@@ -52,3 +54,13 @@ def test_config_file_errors(tmp_path):
     typo.write_text("[evaluation]\nfold = 3\n")
     with pytest.raises(ValueError, match=r"typo\.toml: unknown key\(s\) evaluation\.fold"):
         load_config(typo)
+
+
+def test_each_d_can_gets_its_own_catalog_rows():
+    uniform = parse_config({}).evaluation
+    first = parse_config({"evaluation": {"canonical_states": "first"}}).evaluation
+    other_seed = parse_config({"evaluation": {"canonical_seed": 3}}).evaluation
+    assert uniform.canonical == {"seed": 0, "first_state_only": False}
+    assert first.canonical["first_state_only"] is True
+    keys = {c.catalog_key("abc") for c in (uniform, first, other_seed)}
+    assert len(keys) == 3 and all(k.startswith("abc-") for k in keys)

@@ -1,8 +1,9 @@
 """The whole pipeline against a real Prefect server (prefect_test_harness), at tiny scale.
 
 Incremental by content: after a full run, a new checkpoint runs only its own act / train /
-aggregate tasks (plus evaluate and report); new bytes rerun only that checkpoint; a changed
-encoder config reruns only that encoder's branch. A broken checkpoint fails alone.
+ψ/FQE tasks (plus the uncached aggregate, evaluate and report); new bytes rerun only that
+checkpoint; a changed encoder config reruns only that encoder's branch, and switching back
+restores the earlier Ψ. A broken checkpoint fails alone.
 """
 
 from pathlib import Path
@@ -62,7 +63,7 @@ def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
 def test_rerun_is_all_cache_hits(store, first):
     again = run(store)
     for task, states in again["task_states"].items():
-        if task not in ("verify-dataset", "evaluate", "report"):  # these run every time by design
+        if task not in ("verify-dataset", "aggregate", "evaluate", "report"):  # these run every time by design
             assert states.get("Completed", 0) == 0, (task, states)
 
 
@@ -72,7 +73,7 @@ def test_new_checkpoint_runs_only_its_branch_and_is_ranked(store, first, tmp_pat
     assert counts(added, "act") == (1, ZOO)
     assert counts(added, "train-psi") == (4, ZOO * 4)
     assert counts(added, "train-fqe") == (1, ZOO)
-    assert counts(added, "aggregate") == (1, ZOO)
+    assert counts(added, "aggregate") == (ZOO + 1, 0)  # catalog writes are never cached
     for task in ("collect-dataset", "make-zoo", "measure-return", "encode-view", "prepare-features"):
         assert counts(added, task)[0] == 0, task
     assert [r["name"] for r in added["evaluation"]["ranking"]] == ["candidate"]
@@ -92,6 +93,24 @@ def test_changed_encoder_config_reruns_only_that_encoder(store, first, tmp_path)
     assert counts(result, "prepare-features") == (1, 1)
     assert counts(result, "train-psi") == (ZOO * 2, ZOO * 2)
     assert counts(result, "act")[0] == 0 and counts(result, "train-fqe")[0] == 0
+
+    back = run(store)  # the catalog must hold the original encoder's Ψ again, not the 24 px one
+    assert counts(back, "train-psi") == (0, ZOO * 4)
+    assert rows_by_name(back) == rows_by_name(first)
+
+
+def rows_by_name(result):
+    return {r["representation"]: (r["spearman"], r["oof"]) for r in result["evaluation"]["rows"]}
+
+
+def test_first_state_canonical_states_get_their_own_rows(store, first, tmp_path):
+    config = tmp_path / "tiny-first.toml"
+    config.write_text(TINY.read_text().replace("[evaluation]\n", '[evaluation]\ncanonical_states = "first"\n'))
+    result = run(store, config=config)
+    assert counts(result, "train-psi") == (ZOO * 4, 0) and counts(result, "act")[0] == 0
+    (keys,), = Catalog(store).query("select count(distinct dataset_key) from psi")
+    assert keys == 2
+    assert rows_by_name(run(store)) == rows_by_name(first)
 
 
 def test_a_broken_checkpoint_fails_alone(store, first, tmp_path):

@@ -17,6 +17,7 @@ from tasks.policy import act, aggregate, register_policy, train_fqe, train_psi
 from tasks.report import report
 
 CONFIG = load_config(Path(__file__).parent / "configs" / "tiny.toml")
+CANONICAL = CONFIG.evaluation.canonical
 
 
 @pytest.fixture(scope="module")
@@ -92,18 +93,18 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
         pid = policy_identity(member["reference"])
         register_policy.fn(store, {**member, "policy_id": pid, "kind": member["metadata"]["kind"], "task": "drawer-open-v3"})
         trained = {f"{name}/{variant}": train_psi.fn(store, pid, dataset["path"], dataset["sha"], features[name],
-                                                      acted[member["name"]], variant, successor, 0)
+                                                      acted[member["name"]], variant, successor, CANONICAL)
                    for name in features for variant in ("phi", "delta")}
         assert len(trained["state/phi"]["psi"]) == 4 and Path(trained["state/phi"]["sf_path"]).is_file()
-        fqe = train_fqe.fn(store, pid, dataset["path"], dataset["sha"], acted[member["name"]], successor, 0)
+        fqe = train_fqe.fn(store, pid, dataset["path"], dataset["sha"], acted[member["name"]], successor, CANONICAL)
         assert np.isfinite(fqe["value"])
-        assert aggregate.fn(store, pid, dataset["key"], dataset["path"], acted[member["name"]], 0, trained, fqe) == 4
+        assert aggregate.fn(store, pid, dataset["key"], dataset["path"], acted[member["name"]], CANONICAL, trained, fqe) == 4
         policies.append({"policy_id": pid, "name": member["name"], "measured_return": value})
     policies[-1]["measured_return"] = None  # one unmeasured policy gets ranked
     (count,), = catalog.query("select count(*) from psi")
     assert count == 5 * 4
     labels = {f"{n}/{v}": features[n] for n in features for v in ("phi", "delta")}
-    result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, policies, labels,
+    result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, dataset["key"], policies, labels,
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True}, 0.99)
     names = [row["representation"] for row in result["rows"]]
     assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
@@ -118,5 +119,5 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
 
 def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset):
     with pytest.raises(ValueError, match="cannot be split into 2 folds"):
-        evaluate.fn(store, "run-x", "s", dataset, [{"policy_id": "a", "name": "a", "measured_return": 1.0}], {},
+        evaluate.fn(store, "run-x", "s", dataset, dataset["key"], [{"policy_id": "a", "name": "a", "measured_return": 1.0}], {},
                     {"folds": 2, "repeats": 1, "seed": 0, "alpha": 1.0}, 0.99)

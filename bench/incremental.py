@@ -1,0 +1,88 @@
+"""Incremental vs cold: one new checkpoint added to a 12-policy store, against a cold run of that store.
+
+    .venv/bin/python bench/incremental.py [--config configs/quickstart.toml]
+
+Both are `pi2vec` CLI processes against one local Prefect server started here (as in
+production, where the scheduled job talks to a running server), so neither pays a temporary
+server's start. Cold: a fresh store whose config lists the new checkpoint (13 policies).
+Incremental: `pi2vec add NEW.pt` on a store that already ran the 12 zoo policies. The floor
+is about 1/12: the new policy's own branch (act, 4 ψ, FQE, aggregate) plus evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from deploy.server import api_url, start_server, stop  # noqa: E402
+from pi2vec_core.envs import OBSERVATION_DIM  # noqa: E402
+from pi2vec_core.seeding import seeded  # noqa: E402
+from pi2vec_core.zoo import MLPPolicy  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def new_checkpoint(path: Path) -> Path:
+    """A checkpoint the store has never seen (an untrained MLP policy, seed 4242)."""
+    net = seeded(4242, lambda: MLPPolicy((256, 256), np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)))
+    torch.jit.save(torch.jit.script(net.eval()), str(path))
+    return path
+
+
+def timed(env: dict, label: str, *args: str) -> tuple[float, str]:
+    started = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "flows.cli", *args], cwd=REPO, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - started
+    if done.returncode != 0:
+        raise SystemExit(f"{label} failed ({done.returncode}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+    counts = re.search(r"tasks run: (\d+), cache hits: (\d+)", done.stdout)
+    return seconds, f"{counts.group(1)} tasks run, {counts.group(2)} cache hits" if counts else "?"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=REPO / "configs" / "quickstart.toml")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="pi2vec-incremental-") as tmp:
+        work = Path(tmp)
+        checkpoint = new_checkpoint(work / "new-checkpoint.pt")
+        cold_config = work / "with-checkpoint.toml"
+        cold_config.write_text(f"checkpoints = [{str(checkpoint)!r}]\n\n" + args.config.read_text())
+        port = free_port()
+        server = start_server(work / "prefect-home", port=port)
+        env = {**os.environ, "PREFECT_API_URL": api_url(port=port), "PREFECT_HOME": str(work / "prefect-home")}
+        try:
+            base, base_tasks = timed(env, "base run", "run", "--config", str(args.config),
+                                     "--store", str(work / "store"), "--reports", str(work / "reports"))
+            incremental, inc_tasks = timed(env, "add", "add", str(checkpoint), "--config", str(args.config),
+                                           "--store", str(work / "store"), "--reports", str(work / "reports"))
+            cold, cold_tasks = timed(env, "cold run", "run", "--config", str(cold_config),
+                                     "--store", str(work / "cold-store"), "--reports", str(work / "reports"))
+        finally:
+            stop(server)
+    print(f"config: {args.config}")
+    print(f"12-policy store, first run:      {base:7.1f} s  ({base_tasks})")
+    print(f"add 1 checkpoint (incremental):  {incremental:7.1f} s  ({inc_tasks})")
+    print(f"cold run of the 13-policy store: {cold:7.1f} s  ({cold_tasks})")
+    print(f"incremental / cold: {incremental / cold:.3f}   (floor ≈ 1/12 = 0.083; goal ≤ 0.12)")
+
+
+if __name__ == "__main__":
+    main()
