@@ -4,8 +4,8 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# Offscreen MuJoCo rendering: EGL (preferred) and OSMesa (fallback).
-DEBIAN_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+# Offscreen MuJoCo rendering: EGL (preferred) and OSMesa (fallback); time(1) for the benchmarks.
+DEBIAN_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 time
 
 .PHONY: run test setup system-packages server bench-d3rlpy clean
 

@@ -54,10 +54,13 @@ def pairwise(vectors: np.ndarray) -> np.ndarray:
 def distance_table(store: Path, catalog_key: str) -> str:
     catalog = Catalog(store)
     policies = catalog.query("select policy_id, name, kind from policies where status = 'ok'")
+    # A store holds several tasks: keep the policies represented on this task's dataset.
+    actions = catalog.baseline_vectors(catalog_key, [p for p, _, _ in policies])["actions"]
+    policies = [row for row in policies if row[0] in actions]
     random_ids = [p for p, name, _ in policies if name.startswith("random-seed")]
     trained_ids = [p for p, _, kind in policies if kind in ("behaviour_cloning", "noisy_expert")]
     ids = random_ids + trained_ids
-    representations = {"Actions": catalog.baseline_vectors(catalog_key, ids)["actions"]}
+    representations = {"Actions": actions}
     for (encoder, variant), vectors in sorted(catalog.psi_vectors(catalog_key, ids).items()):
         representations[f"π2vec {'Δ' if variant == 'delta' else ''}{encoder}"] = vectors
     lines = [f"{len(random_ids)} random vs {len(trained_ids)} trained policies\n",

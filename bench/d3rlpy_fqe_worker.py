@@ -61,8 +61,10 @@ def main(data_path: str, out_path: str) -> None:
             target_update_interval=int(data["target_update_period"]),
             encoder_factory=d3rlpy.models.VectorEncoderFactory(hidden_units=hidden),
         )
-        fqe = d3rlpy.ope.FQE(algo=PrecomputedPolicy(PrecomputedPolicyImpl(observations, policy_actions, "cpu")),
-                             config=config, device="cpu:0")
+        impl = PrecomputedPolicyImpl(observations, policy_actions, "cpu")
+        looked_up = impl.predict_best_action(torch.as_tensor(observations))
+        assert torch.equal(looked_up, torch.as_tensor(policy_actions, dtype=torch.float32)), "lookup is not exact"
+        fqe = d3rlpy.ope.FQE(algo=PrecomputedPolicy(impl), config=config, device="cpu:0")
         started = time.perf_counter()
         fqe.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, show_progress=False, save_interval=10**9,
                 logger_adapter=d3rlpy.logging.NoopAdapterFactory())

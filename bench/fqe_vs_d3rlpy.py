@@ -59,8 +59,10 @@ def main() -> None:
                  steps=args.steps, batch_size=config.batch_size, hidden=np.array(config.hidden_sizes),
                  learning_rate=config.learning_rate, gamma=config.gamma,
                  target_update_period=config.target_update_period, threads=args.threads)
-        subprocess.run([str(D3RLPY_PYTHON), str(REPO / "bench" / "d3rlpy_fqe_worker.py"), str(exported), str(out)],
-                       check=True)
+        done = subprocess.run([str(D3RLPY_PYTHON), str(REPO / "bench" / "d3rlpy_fqe_worker.py"), str(exported),
+                               str(out)], capture_output=True, text=True)  # d3rlpy logs every epoch
+        if done.returncode != 0:
+            raise SystemExit(f"d3rlpy worker failed:\n{done.stdout[-2000:]}\n{done.stderr[-3000:]}")
         theirs = json.loads(out.read_text())
     total = len(values) * args.steps
     print(f"\n{len(values)} policies × {args.steps} steps, {len(steps['episode'])} rows, {args.threads} threads\n")

@@ -47,13 +47,17 @@ def new_checkpoint(path: Path) -> Path:
 
 
 def timed(env: dict, label: str, *args: str) -> tuple[float, str]:
+    """Wall seconds of one CLI run, and what it did (tasks run, cache hits, peak RSS)."""
+    rss_file = Path(env["PREFECT_HOME"]) / "rss"
     started = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "flows.cli", *args], cwd=REPO, env=env, capture_output=True, text=True)
+    done = subprocess.run(["/usr/bin/time", "-f", "%M", "-o", str(rss_file), sys.executable, "-m", "flows.cli", *args],
+                          cwd=REPO, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - started
     if done.returncode != 0:
         raise SystemExit(f"{label} failed ({done.returncode}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
     counts = re.search(r"tasks run: (\d+), cache hits: (\d+)", done.stdout)
-    return seconds, f"{counts.group(1)} tasks run, {counts.group(2)} cache hits" if counts else "?"
+    peak = int(rss_file.read_text().split()[-1]) / 1024**2
+    return seconds, f"{counts.group(1)} tasks run, {counts.group(2)} cache hits, peak RSS {peak:.2f} GB"
 
 
 def main() -> None:

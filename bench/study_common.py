@@ -22,12 +22,13 @@ SCALES = {
     "default": {
         "dataset": {"episodes_per_task": 12, "horizon": 100, "resolution": 96, "action_noise": 0.3},
         "random_model": "resnet18", "image_size": 96, "pca_components": 16,
-        "successor": {"preset": "fast", "hidden_sizes": [128, 128], "max_steps": 1500, "eval_every": 250,
-                      "early_stopping_patience": 2},
+        # The `fast` preset (MLP 256-256, ≤ 5,000 steps, early stopping): bench/psi_presets.py
+        # measured it at 4.4 s per policy, ρ 0.86, against ρ 0.65 for the quickstart's budget.
+        "successor": {"preset": "fast"},
     },
     "paper": {  # days on 2 CPU cores (docs/RESULTS.md); hours on one GPU
         "dataset": {"episodes_per_task": 50, "horizon": 500, "resolution": 224, "action_noise": 0.3},
-        "random_model": "resnet50", "image_size": 224, "pca_components": None,
+        "random_model": "resnet50", "image_size": 224, "pca_components": 0,  # 0: no PCA
         "successor": {"preset": "paper"},
     },
 }

@@ -40,14 +40,16 @@ class GroundTruthConfig:
 
 @dataclass(frozen=True)
 class FeatureStageConfig:
-    """Attributes: PCA target dimension (None: keep φ) and the cumulant variants trained."""
+    """Attributes: PCA target dimension (0 or None: keep φ; TOML has no null) and the cumulant variants."""
 
     pca_components: int | None = 16
     variants: tuple[str, ...] = ("phi", "delta")
 
     def __post_init__(self) -> None:
-        if self.pca_components is not None and self.pca_components < 1:
-            raise ValueError(f"features.pca_components={self.pca_components}: must be >= 1 (or omit it)")
+        if self.pca_components == 0:
+            object.__setattr__(self, "pca_components", None)
+        if self.pca_components is not None and self.pca_components < 0:
+            raise ValueError(f"features.pca_components={self.pca_components}: must be >= 1, or 0 to keep φ unreduced")
         bad = [v for v in self.variants if v not in VARIANTS]
         if bad or not self.variants:
             raise ValueError(f"features.variants={list(self.variants)}: choose from {list(VARIANTS)}")

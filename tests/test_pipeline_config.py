@@ -36,6 +36,7 @@ def test_shipped_configs_parse():
         ({"dataset": {"cameras": []}, "encoders": [{"name": "random"}]}, "needs images"),
         ({"evaluation": {"canonical_states": "last"}}, r"evaluation.canonical_states='last': choose from \['uniform', 'first'\]"),
         ({"dataset": {"behaviour": ""}}, "behaviour is empty"),
+        ({"features": {"pca_components": -4}}, "or 0 to keep φ unreduced"),
     ],
 )
 def test_bad_config_names_the_key_and_the_fix(values, message):
@@ -64,3 +65,8 @@ def test_each_d_can_gets_its_own_catalog_rows():
     assert first.canonical["first_state_only"] is True
     keys = {c.catalog_key("abc") for c in (uniform, first, other_seed)}
     assert len(keys) == 3 and all(k.startswith("abc-") for k in keys)
+
+
+def test_pca_components_zero_keeps_phi_unreduced():
+    assert parse_config({"features": {"pca_components": 0}}).features.pca_components is None
+    assert parse_config({}).features.pca_components == 16

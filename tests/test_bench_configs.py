@@ -1,0 +1,39 @@
+"""The study and ablation scripts' generated configs stay valid pipeline configs at every scale."""
+
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+from study_common import SCALES, TASKS, average_table, oracle_best_phi, setting_config, toml_text  # noqa: E402
+
+from pi2vec_core.pipeline_config import parse_config  # noqa: E402
+
+
+@pytest.mark.parametrize("scale", sorted(SCALES))
+def test_generated_configs_parse(scale):
+    for task in TASKS:
+        values = setting_config(task, scale, weights={"clip": "/w/clip.pt"}, checkpoints=["/c/a.pt"],
+                                evaluation={"canonical_states": "first"}, dataset={"behaviour": "expert"})
+        checkpoints = values.pop("checkpoints")
+        config = parse_config({**tomllib.loads(toml_text(values)), "checkpoints": checkpoints})
+        assert config.zoo.task == task and config.dataset.cameras == ("corner", "corner2", "topview")
+        assert [e.name for e in config.encoders] == ["state", "random", "clip"]
+        assert config.evaluation.canonical["first_state_only"] and config.checkpoints == ("/c/a.pt",)
+        paper = scale == "paper"
+        assert (config.features.pca_components is None) == paper
+        assert (config.successor.head == "categorical" and config.successor.max_steps == 50_000) == paper
+
+
+def test_paper_best_phi_is_the_lowest_regret_encoder_and_the_average_spans_settings():
+    a = {"Actions": {"nmae": 0.2, "spearman": 0.8, "regret_at_1": 0.1},
+         "π2vec state": {"nmae": 0.3, "spearman": 0.5, "regret_at_1": 0.4},
+         "π2vec random": {"nmae": 0.4, "spearman": 0.6, "regret_at_1": 0.2},
+         "π2vec BEST-φ": {"nmae": 0.1, "spearman": 0.9, "regret_at_1": 0.0}}
+    assert oracle_best_phi(a) == a["π2vec random"]  # Actions and our BEST-φ are not candidates
+    b = {**a, "π2vec state": {"nmae": 0.5, "spearman": 0.7, "regret_at_1": 0.6}}
+    table = average_table([a, b])
+    assert "| π2vec state | 0.400 ± 0.196 | 0.600 ± 0.196 | 0.500 ± 0.196 | 2 |" in table
