@@ -20,31 +20,21 @@ import itertools
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from study_common import SCALES, row_means, run_setting, setting_config
+from study_common import SCALES, row_means, run_setting, save_random_policy, setting_config
 
-from pi2vec_core.envs import OBSERVATION_DIM
-from pi2vec_core.seeding import seeded
-from pi2vec_core.zoo import MLPPolicy, ZooConfig
 from storage.catalog import Catalog
+from tasks.evaluate import psi_name
 
 TASK = "assembly-v3"
 EXTRA_RANDOM = range(2, 6)  # the zoo's random members are seeds 0 and 1
 
 
 def write_random_policies(directory: Path) -> list[str]:
-    """TorchScript random MLPs made exactly like the zoo's (seed 10_000 + i)."""
+    """TorchScript random MLPs made exactly like the zoo's (kept: new bytes would be new policies)."""
     directory.mkdir(parents=True, exist_ok=True)
-    hidden = ZooConfig().hidden
-    paths = []
-    for seed in EXTRA_RANDOM:
-        path = directory / f"random-seed{seed}.pt"
-        if not path.is_file():
-            net = seeded(10_000 + seed, lambda: MLPPolicy(hidden, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)))
-            torch.jit.save(torch.jit.script(net.eval()), str(path))
-        paths.append(str(path))
-    return paths
+    paths = [directory / f"random-seed{seed}.pt" for seed in EXTRA_RANDOM]
+    return [str(p) if p.is_file() else save_random_policy(p, seed) for p, seed in zip(paths, EXTRA_RANDOM)]
 
 
 def pairwise(vectors: np.ndarray) -> np.ndarray:
@@ -62,7 +52,7 @@ def distance_table(store: Path, catalog_key: str) -> str:
     ids = random_ids + trained_ids
     representations = {"Actions": actions}
     for (encoder, variant), vectors in sorted(catalog.psi_vectors(catalog_key, ids).items()):
-        representations[f"π2vec {'Δ' if variant == 'delta' else ''}{encoder}"] = vectors
+        representations[psi_name(f"{encoder}/{variant}")] = vectors
     lines = [f"{len(random_ids)} random vs {len(trained_ids)} trained policies\n",
              "| representation | average distance | max distance |", "|---|---|---|"]
     for name, vectors in representations.items():

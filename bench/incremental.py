@@ -14,36 +14,17 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from deploy.server import api_url, start_server, stop  # noqa: E402
-from pi2vec_core.envs import OBSERVATION_DIM  # noqa: E402
-from pi2vec_core.seeding import seeded  # noqa: E402
-from pi2vec_core.zoo import MLPPolicy  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def new_checkpoint(path: Path) -> Path:
-    """A checkpoint the store has never seen (an untrained MLP policy, seed 4242)."""
-    net = seeded(4242, lambda: MLPPolicy((256, 256), np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)))
-    torch.jit.save(torch.jit.script(net.eval()), str(path))
-    return path
+from deploy.server import api_url, free_port, start_server, stop  # noqa: E402
+from study_common import save_random_policy  # noqa: E402
 
 
 def timed(env: dict, label: str, *args: str) -> tuple[float, str]:
@@ -66,7 +47,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="pi2vec-incremental-") as tmp:
         work = Path(tmp)
-        checkpoint = new_checkpoint(work / "new-checkpoint.pt")
+        checkpoint = save_random_policy(work / "new-checkpoint.pt", seed=4242)  # bytes no store has seen
         cold_config = work / "with-checkpoint.toml"
         cold_config.write_text(f"checkpoints = [{str(checkpoint)!r}]\n\n" + args.config.read_text())
         port = free_port()

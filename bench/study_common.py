@@ -79,6 +79,20 @@ def setting_config(task: str, scale: str, cameras=("corner", "corner2", "topview
     }
 
 
+def save_random_policy(path: Path, seed: int) -> str:
+    """A TorchScript untrained MLP policy made like the zoo's random members (seed 10_000 + ``seed``)."""
+    import torch
+
+    from pi2vec_core.envs import OBSERVATION_DIM
+    from pi2vec_core.seeding import seeded
+    from pi2vec_core.zoo import MLPPolicy, ZooConfig
+
+    net = seeded(10_000 + seed,
+                 lambda: MLPPolicy(ZooConfig().hidden, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)))
+    torch.jit.save(torch.jit.script(net.eval()), str(path))
+    return str(path)
+
+
 def run_setting(name: str, config: dict, store: Path, work: Path) -> dict:
     """Run the pipeline on one config; return its evaluation plus timing and task counts."""
     path = work / f"{name}.toml"
@@ -131,9 +145,11 @@ def returns_line(evaluation: dict) -> str:
 def training_data(store: Path, task: str = "assembly-v3", encoder_name: str = "random") -> dict:
     """The study's data for one task (computed, or cached): φ per view, PCA φ, dataset, π(s), returns."""
     from pi2vec_core.encoders import EncoderConfig
+    from pi2vec_core.policies import policy_identity
+    from pi2vec_core.zoo import ZooConfig
     from storage.arrays import read_matrix
-    from storage.catalog import Catalog
     from storage.datasets import read_steps
+    from storage.zoo import read_zoo, zoo_directory
     from tasks.features import features_directory
 
     config = setting_config(task, "default")
@@ -144,8 +160,9 @@ def training_data(store: Path, task: str = "assembly-v3", encoder_name: str = "r
     encoder = next(e for e in config["encoders"] if e["name"] == encoder_name)
     directory = features_directory(str(store), key, EncoderConfig(**encoder).to_dict())
     views = [read_matrix(directory / f"{v}.parquet", "phi") for v in config["dataset"]["cameras"]]
-    ids = [Catalog(store).query("select policy_id from policies where name = ? and task = ?", [n, task])[0][0]
-           for n in evaluation["names"]]
+    # Ids from the zoo's files: the catalog's policies table is keyed by id alone across tasks.
+    references = {m.name: m.reference for m in read_zoo(zoo_directory(store, ZooConfig(task=task)))}
+    ids = [policy_identity(references[name]) for name in evaluation["names"]]
     return {
         "steps": read_steps(evaluation["dataset_path"]),
         "phi_full": sum(views),

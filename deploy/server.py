@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -13,6 +14,13 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_HOME = REPO_ROOT / ".prefect"
 HOST, PORT = "127.0.0.1", 4200
+
+
+def free_port(host: str = HOST) -> int:
+    """A port on ``host`` that nothing listens on right now (for throwaway servers)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 def api_url(host: str = HOST, port: int = PORT) -> str:

@@ -4,7 +4,6 @@ checkpoint watcher, a schedule, and a Dask LocalCluster. Each test stops what it
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -18,19 +17,13 @@ from prefect.events.worker import EventsWorker
 from prefect.logging.handlers import APILogWorker
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
-from deploy.server import api_url, start_server, stop
+from deploy.server import api_url, free_port, start_server, stop
 from flows.pipeline import pipeline
 from conftest import save_checkpoint
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "configs" / "tiny.toml"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
