@@ -2,6 +2,9 @@
 
     .venv/bin/python bench/incremental.py [--config configs/quickstart.toml]
 
+Prints each run's phases (`pi2vec ... --timings`: imports, server, the pipeline's stages, the
+flow run's own overhead) and what is left of the wall time: interpreter start and exit.
+
 Both are `pi2vec` CLI processes against one local Prefect server started here (as in
 production, where the scheduled job talks to a running server), so neither pays a temporary
 server's start. Cold: a fresh store whose config lists the new checkpoint (13 policies).
@@ -12,6 +15,7 @@ is about 1/12: the new policy's own branch (act, 4 ψ, FQE, aggregate) plus eval
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -27,16 +31,22 @@ from deploy.server import api_url, free_port, start_server, stop  # noqa: E402
 from study_common import save_random_policy  # noqa: E402
 
 
+PHASES: dict[str, dict[str, float]] = {}
+
+
 def timed(env: dict, label: str, *args: str) -> tuple[float, str]:
-    """Wall seconds of one CLI run, and what it did (tasks run, cache hits, peak RSS)."""
+    """Wall seconds of one CLI run, and what it did (tasks run, cache hits, peak RSS); phases into PHASES."""
     rss_file = Path(env["PREFECT_HOME"]) / "rss"
     started = time.perf_counter()
-    done = subprocess.run(["/usr/bin/time", "-f", "%M", "-o", str(rss_file), sys.executable, "-m", "flows.cli", *args],
-                          cwd=REPO, env=env, capture_output=True, text=True)
+    done = subprocess.run(["/usr/bin/time", "-f", "%M", "-o", str(rss_file), sys.executable, "-m", "flows.cli", *args,
+                           "--timings"], cwd=REPO, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - started
     if done.returncode != 0:
         raise SystemExit(f"{label} failed ({done.returncode}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
     counts = re.search(r"tasks run: (\d+), cache hits: (\d+)", done.stdout)
+    phases = json.loads(re.search(r"phase seconds: (\{.*\})", done.stdout).group(1))
+    phases["interpreter start and exit"] = seconds - phases.pop("total in this process")
+    PHASES[label] = phases
     peak = int(rss_file.read_text().split()[-1]) / 1024**2
     return seconds, f"{counts.group(1)} tasks run, {counts.group(2)} cache hits, peak RSS {peak:.2f} GB"
 
@@ -66,7 +76,10 @@ def main() -> None:
     print(f"12-policy store, first run:      {base:7.1f} s  ({base_tasks})")
     print(f"add 1 checkpoint (incremental):  {incremental:7.1f} s  ({inc_tasks})")
     print(f"cold run of the 13-policy store: {cold:7.1f} s  ({cold_tasks})")
-    print(f"incremental / cold: {incremental / cold:.3f}   (floor ≈ 1/12 = 0.083; goal ≤ 0.12)")
+    print(f"incremental / cold: {incremental / cold:.3f}   (floor ≈ 1/12 = 0.083; goal ≤ 0.10)")
+    print("\n| phase | " + " | ".join(PHASES) + " |\n|---|" + "---|" * len(PHASES))
+    for phase in PHASES["add"]:
+        print(f"| {phase} | " + " | ".join(f"{PHASES[run].get(phase, 0.0):.1f}" for run in PHASES) + " |")
 
 
 if __name__ == "__main__":

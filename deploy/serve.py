@@ -54,10 +54,13 @@ def build_deployments(config_path: str, store: str, reports_root: str, interval:
     return rerank, landed
 
 
+POLL_SECONDS = 1.0  # how often the runner asks the server for triggered runs (Prefect's default: 10 s)
+
+
 def serve_pipeline(config_path: str, store: str, reports_root: str, interval: float | None = None,
-                   cron: str | None = None) -> None:
+                   cron: str | None = None, poll_seconds: float = POLL_SECONDS) -> None:
     """Block serving both deployments; one flow run at a time (they share the store)."""
-    serve(*build_deployments(config_path, store, reports_root, interval, cron), limit=1)
+    serve(*build_deployments(config_path, store, reports_root, interval, cron), limit=1, query_seconds=poll_seconds)
 
 
 if __name__ == "__main__":  # entry point of deploy/prefect.yaml's process worker and of `python -m deploy.serve`

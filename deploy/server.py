@@ -1,7 +1,9 @@
-"""A local Prefect server on loopback with a project-local PREFECT_HOME (the dashboard)."""
+"""A local Prefect server on loopback: the dashboard (`pi2vec server`), and the temporary
+server a run starts for itself when no PREFECT_API_URL is configured (`prefect_api`)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -14,6 +16,13 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_HOME = REPO_ROOT / ".prefect"
 HOST, PORT = "127.0.0.1", 4200
+# A new SQLite database on a cold, busy 2-core machine took more than Prefect's own 20 s limit
+# for its temporary server; a server that crashes is noticed at once, whatever this says.
+TEMPORARY_SERVER_TIMEOUT = float(os.environ.get("PI2VEC_SERVER_STARTUP_TIMEOUT", "300"))
+
+
+class TemporaryServerError(RuntimeError):
+    """The temporary Prefect server of a run did not come up."""
 
 
 def free_port(host: str = HOST) -> int:
@@ -36,7 +45,7 @@ def is_healthy(url: str) -> bool:
 
 
 def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, log: Path | None = None,
-                 timeout: float = 120.0) -> subprocess.Popen:
+                 timeout: float = 120.0, ui: bool = True) -> subprocess.Popen:
     """Start ``prefect server start`` in the background and wait until /api/health answers.
 
     Raises RuntimeError (with the server's log tail) if it exits or does not come up in time.
@@ -51,7 +60,8 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
     env.pop("PREFECT_API_URL", None)
     handle = open(log, "ab")
     process = subprocess.Popen(
-        [sys.executable, "-m", "prefect", "server", "start", "--host", host, "--port", str(port)],
+        [sys.executable, "-m", "prefect", "server", "start", "--host", host, "--port", str(port),
+         *([] if ui else ["--no-ui"])],
         stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True,
     )
     deadline = time.monotonic() + timeout
@@ -63,6 +73,52 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
         time.sleep(0.5)
     stop(process)
     raise RuntimeError(f"prefect server did not answer at {url} within {timeout:.0f} s; log {log}:\n{tail(log)}")
+
+
+@contextlib.contextmanager
+def prefect_api(timeout: float | None = None, on_start=None):
+    """Yield the Prefect API URL that flow runs of this process report to.
+
+    A configured PREFECT_API_URL (environment or Prefect profile) is used as it is. Otherwise a
+    local server (no UI) is started on a free port in this PREFECT_HOME, waited for up to
+    ``timeout`` s (default $PI2VEC_SERVER_STARTUP_TIMEOUT or 300), and stopped on exit, after
+    Prefect's log and event queues are sent. Raises TemporaryServerError if it cannot start.
+    """
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+    from prefect.settings import PREFECT_API_URL, PREFECT_HOME, temporary_settings
+
+    configured = PREFECT_API_URL.value()
+    if configured:
+        yield configured
+        return
+    if on_start is not None:
+        on_start()
+    home, port = Path(PREFECT_HOME.value()), free_port()
+    try:
+        process = start_server(home, port=port, log=home / "pi2vec-temporary-server.log",
+                               timeout=timeout or TEMPORARY_SERVER_TIMEOUT, ui=False)
+    except RuntimeError as error:
+        raise TemporaryServerError(
+            f"could not start a temporary Prefect server for this run: {error}\n"
+            "Start one with `pi2vec server` and export the PREFECT_API_URL it prints, or allow a slower start "
+            "with PI2VEC_SERVER_STARTUP_TIMEOUT=<seconds>.") from None
+    url = api_url(port=port)
+    previous = os.environ.get("PREFECT_API_URL")
+    os.environ["PREFECT_API_URL"] = url  # child processes (Dask workers) report to it too
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: url}):
+            try:
+                yield url
+            finally:  # else the interpreter waits at exit for a server that is gone
+                APILogWorker.drain_all(timeout=60)
+                EventsWorker.drain_all(timeout=60)
+    finally:
+        if previous is None:
+            os.environ.pop("PREFECT_API_URL", None)
+        else:
+            os.environ["PREFECT_API_URL"] = previous
+        stop(process)
 
 
 def stop(process: subprocess.Popen, timeout: float = 20.0) -> None:

@@ -2,27 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import os
 import time
 import warnings
 from pathlib import Path
 
-import numpy as np
 import typer
 
-from pi2vec_core.collection import DatasetConfig, rollout
-from pi2vec_core.envs import DEFAULT_CAMERAS
-from pi2vec_core.evaluation import RegressionConfig, cross_validate, score_predictions
-from pi2vec_core.policies import load_policy
-from pi2vec_core.reporting import markdown_table
-from pi2vec_core.zoo import ZooConfig, make_zoo
-from flows.pipeline import pipeline
-from pi2vec_core.pipeline_config import load_config
-from storage.catalog import Catalog
-from storage.files import StoreError, ensure_store
-from storage.datasets import read_manifest, write_dataset
-from storage.reports import HEADERS, results_table
-from storage.zoo import read_zoo, write_zoo, zoo_directory
+CLI_LOADED = time.perf_counter()  # start of the phase breakdown that `--timings` prints
+
+# Heavy imports (torch, Metaworld, Prefect) are made inside the commands that need them, so
+# `pi2vec status` or `pi2vec rank` answer in a fraction of a second.
 
 # Metaworld's experts warn on every clipped action; TorchScript is our documented checkpoint format.
 warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
@@ -38,6 +29,11 @@ def evaluate_archive(
     path: Path, values_key: str, ope_keys: list[str], folds: int, repeats: int, seed: int, alpha: float
 ) -> str:
     """Cross-validate every representation array of an .npz archive; return the results table."""
+    import numpy as np
+
+    from pi2vec_core.evaluation import RegressionConfig, cross_validate, score_predictions
+    from pi2vec_core.reporting import markdown_table
+
     if not path.is_file():
         raise typer.BadParameter(f"{path} does not exist: pass an .npz archive of per-policy arrays")
     with np.load(path, allow_pickle=False) as archive:
@@ -88,7 +84,7 @@ def metaworld(
     task: str = typer.Option("assembly-v3", help="Metaworld v3 task"),
     episodes: int = typer.Option(4, min=1, help="demonstrations in the offline dataset"),
     horizon: int = typer.Option(100, min=1, max=500, help="transitions per demonstration"),
-    cameras: str = typer.Option(",".join(DEFAULT_CAMERAS), help="comma-separated camera names"),
+    cameras: str = typer.Option("corner,corner2,topview", help="comma-separated camera names"),
     resolution: int = typer.Option(224, min=8),
     noise: float = typer.Option(0.1, min=0.0, help="action noise of the demonstrations"),
     rollout_episodes: int = typer.Option(5, min=1, help="ground-truth episodes per zoo policy"),
@@ -96,6 +92,15 @@ def metaworld(
     store: Path = typer.Option(None, help="store directory (default $PI2VEC_STORE or ./pi2vec-store)"),
 ):
     """Make a small dataset and a 12-policy zoo for one task, and print the zoo's returns."""
+    import numpy as np
+
+    from pi2vec_core.collection import DatasetConfig, rollout
+    from pi2vec_core.policies import load_policy
+    from pi2vec_core.zoo import ZooConfig, make_zoo
+    from storage.collected_datasets import write_dataset
+    from storage.datasets import read_manifest
+    from storage.zoo import read_zoo, write_zoo, zoo_directory
+
     store = store or default_store()
     try:
         dataset_config = DatasetConfig((task,), episodes, horizon, tuple(c for c in cameras.split(",") if c), resolution, noise, seed)
@@ -129,9 +134,12 @@ DEFAULT_CONFIG = REPO_ROOT / "configs" / "quickstart.toml"
 ConfigOption = typer.Option(None, "--config", "-c", help="pipeline config (default: configs/quickstart.toml)")
 StoreOption = typer.Option(None, "--store", help="store directory (default $PI2VEC_STORE or ./pi2vec-store)")
 ReportsOption = typer.Option(Path("reports"), "--reports", help="where reports/<run>/ are written")
+TimingsOption = typer.Option(False, "--timings", help="print the wall seconds of each phase of this run")
 
 
 def checked_config(path: Path | None) -> Path:
+    from pi2vec_core.pipeline_config import load_config
+
     path = path or DEFAULT_CONFIG
     try:
         load_config(path)
@@ -141,6 +149,8 @@ def checked_config(path: Path | None) -> Path:
 
 
 def checked_store(store: Path | None) -> Path:
+    from storage.files import StoreError, ensure_store
+
     try:
         return ensure_store(store or default_store())
     except StoreError as error:
@@ -148,14 +158,27 @@ def checked_store(store: Path | None) -> Path:
 
 
 def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra: list[str],
-                  dask_address: str | None, dask_workers: int | None) -> dict:
+                  dask_address: str | None, dask_workers: int | None, timings: bool = False) -> dict:
     started = time.perf_counter()
+    from deploy.server import prefect_api
+    from flows.pipeline import pipeline
+    from storage.reports import HEADERS, results_table
+
+    phases = {"imports": time.perf_counter() - CLI_LOADED}
     try:
-        result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports), refresh=refresh,
-                          extra_checkpoints=extra, dask_address=dask_address, dask_workers=dask_workers)
-    except (ValueError, FileNotFoundError, RuntimeError) as error:
+        with prefect_api(on_start=lambda: typer.echo(
+                "PREFECT_API_URL is not set: starting a temporary local Prefect server for this run "
+                "(`pi2vec server` keeps one running, with the dashboard)")):
+            phases["server"] = time.perf_counter() - CLI_LOADED - phases["imports"]
+            flow_started = time.perf_counter()
+            result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports), refresh=refresh,
+                              extra_checkpoints=extra, dask_address=dask_address, dask_workers=dask_workers)
+            flow_seconds = time.perf_counter() - flow_started
+    except (ValueError, FileNotFoundError, RuntimeError) as error:  # TemporaryServerError included
         typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
+    phases.update(result["stage_seconds"])
+    phases["flow run overhead"] = flow_seconds - sum(result["stage_seconds"].values())
     evaluation = result["evaluation"]
     typer.echo(f"\nrun {result['run_id']} on {evaluation['setting']}: {len(evaluation['values'])} measured policies, "
                f"{time.perf_counter() - started:.0f} s\n")
@@ -169,6 +192,9 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
     cached = sum(counts.get("Cached", 0) for counts in result["task_states"].values())
     typer.echo(f"\ntasks run: {sum(ran.values())}, cache hits: {cached}")
     typer.echo(f"report: {result['report_dir']}/report.md (and report.html); catalog: {store}/pi2vec.duckdb")
+    if timings:
+        phases["total in this process"] = time.perf_counter() - CLI_LOADED
+        typer.echo("phase seconds: " + json.dumps({k: round(v, 2) for k, v in phases.items()}))
     return result
 
 
@@ -186,17 +212,22 @@ def run(
     refresh: bool = typer.Option(False, help="ignore cached results and recompute every task"),
     dask_address: str = typer.Option(None, help="run ψ training on an existing Dask cluster (tcp://host:8786)"),
     dask_workers: int = typer.Option(None, min=1, help="run ψ training on a local Dask cluster of N processes"),
+    timings: bool = TimingsOption,
 ):
     """Run the pipeline (only what changed since the last run is recomputed) and print the results."""
-    run_and_print(checked_config(config), checked_store(store), reports, refresh, [], dask_address, dask_workers)
+    run_and_print(checked_config(config), checked_store(store), reports, refresh, [], dask_address, dask_workers,
+                  timings)
 
 
 @app.command()
 def add(
     checkpoints: list[Path] = typer.Argument(..., help="TorchScript checkpoint files"),
     config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
+    timings: bool = TimingsOption,
 ):
     """Register checkpoints, run only their branches, and re-rank."""
+    from storage.catalog import Catalog
+
     config_path, store = checked_config(config), checked_store(store)
     catalog = Catalog(store)
     registered = []
@@ -208,13 +239,24 @@ def add(
         registered.append(str(checkpoint.resolve()))
     if not registered:
         raise typer.Exit(1)
-    result = run_and_print(config_path, store, reports, False, [], None, None)
+    result = run_and_print(config_path, store, reports, False, [], None, None, timings)
     failed = [n for n in result["failures"] if any(Path(r).stem == n for r in registered)]
     if failed or len(registered) < len(checkpoints):
         raise typer.Exit(1)
 
 
-def latest_run_or_exit(catalog: Catalog) -> str:
+def existing_catalog_or_exit(store: Path | None):
+    """The store's catalog, opened without creating anything; exit 1 if the store holds none."""
+    from storage.catalog import Catalog, MissingCatalogError
+
+    try:
+        return Catalog.open_existing(store or default_store())
+    except MissingCatalogError as error:
+        typer.secho(str(error), fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+
+
+def latest_run_or_exit(catalog) -> str:
     run_id = catalog.latest_run()
     if run_id is None:
         typer.secho("no completed run in this store yet: run `pi2vec run` first", fg=typer.colors.RED, err=True)
@@ -225,7 +267,7 @@ def latest_run_or_exit(catalog: Catalog) -> str:
 @app.command()
 def rank(store: Path = StoreOption):
     """Predicted returns of the unmeasured checkpoints, best first (from the latest run)."""
-    catalog = Catalog(store or default_store())
+    catalog = existing_catalog_or_exit(store)
     run_id = latest_run_or_exit(catalog)
     rows = catalog.ranking(run_id)
     if not rows:
@@ -237,7 +279,7 @@ def rank(store: Path = StoreOption):
 @app.command()
 def report(store: Path = StoreOption, run_id: str = typer.Option(None, "--run", help="a run id (default: latest)")):
     """Print a run's Markdown report and where its files are."""
-    catalog = Catalog(store or default_store())
+    catalog = existing_catalog_or_exit(store)
     run_id = run_id or latest_run_or_exit(catalog)
     rows = catalog.query("select report_dir from runs where run_id = ?", [run_id])
     if not rows or not rows[0][0]:
@@ -255,7 +297,7 @@ def status(store: Path = StoreOption):
     if not (store / "pi2vec.duckdb").is_file():
         typer.echo(f"{store}: empty (no catalog yet); run `pi2vec run`")
         return
-    catalog = Catalog(store)
+    catalog = existing_catalog_or_exit(store)
     (policies, failed, measured), = catalog.query(
         "select count(*), count(*) filter (where status = 'failed'), count(measured_return) from policies")
     (psi,), = catalog.query("select count(*) from psi")
@@ -294,6 +336,7 @@ def serve(
     config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
     interval: float = typer.Option(None, min=1, help="re-rank every N seconds"),
     cron: str = typer.Option(None, help="re-rank on a cron schedule, e.g. '0 * * * *'"),
+    poll: float = typer.Option(1.0, min=0.1, help="seconds between the runner's checks for triggered runs"),
 ):
     """Serve the deployments: scheduled re-rank + run on each "checkpoint landed" event (needs a server)."""
     from deploy.serve import serve_pipeline
@@ -303,7 +346,7 @@ def serve(
                     fg=typer.colors.RED, err=True)
         raise typer.Exit(2)
     try:
-        serve_pipeline(str(checked_config(config)), str(store or default_store()), str(reports), interval, cron)
+        serve_pipeline(str(checked_config(config)), str(store or default_store()), str(reports), interval, cron, poll)
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None
 
@@ -312,7 +355,7 @@ def serve(
 def watch(
     directory: Path = typer.Argument(..., help="directory where new checkpoints (*.pt) land"),
     store: Path = StoreOption,
-    interval: float = typer.Option(2.0, min=0.1, help="seconds between scans"),
+    interval: float = typer.Option(0.5, min=0.1, help="seconds between scans (a file counts once two scans agree)"),
     duration: float = typer.Option(None, help="stop after N seconds (default: run until Ctrl-C)"),
     max_events: int = typer.Option(None, min=1, help="stop after emitting N events"),
 ):

@@ -5,13 +5,18 @@
     features    encode each view with each encoder, sum views and reduce
     training    ψ per (policy, encoder, variant) and FQE per policy, fanned out
     catalog     Ψ, Actions and FQE into DuckDB
-    evaluation  cross-validated metrics, ranking of unmeasured checkpoints, report
+    evaluation  cross-validated metrics, ranking of unmeasured checkpoints
+    report      report files and Prefect artifacts
+
+Each stage's wall time is returned (``stage_seconds``) and kept in DuckDB ``runs``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
+import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -157,7 +162,7 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
         measurement = measured.get(pid) if not isinstance(measured.get(pid), Exception) else None
         if measurement is None and isinstance(policy["metadata"].get("measured_return"), (int, float)):
             measurement = {"mean_return": float(policy["metadata"]["measured_return"])}  # from the sidecar
-        record_outcome.submit(store=store, policy_id=pid, measurement=measurement,
+        record_outcome.submit(store=store, policy_id=pid, task=config.zoo.task, measurement=measurement,
                               error=None if error is None else str(error)).wait()
         if error is not None:
             failures[policy["name"]] = str(error)
@@ -253,8 +258,8 @@ def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: l
 
 
 @flow(name="evaluation", validate_parameters=False)
-def evaluation_stage(store: str, reports_root: str, run_id: str, config: PipelineConfig, dataset: dict,
-                     policies: list[dict], features: dict[str, dict], failures: dict[str, str]) -> tuple:
+def evaluation_stage(store: str, run_id: str, config: PipelineConfig, dataset: dict, policies: list[dict],
+                     features: dict[str, dict]) -> tuple:
     ledger = Ledger()
     labels = {f"{label}/{variant}": phi for label, phi in features.items() for variant in config.features.variants}
     summary = [{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]} for p in policies]
@@ -265,12 +270,33 @@ def evaluation_stage(store: str, reports_root: str, run_id: str, config: Pipelin
     result = ledger.settle({"evaluation": evaluation_future})["evaluation"]
     if isinstance(result, Exception):
         raise result
+    return result, ledger.summary()
+
+
+@flow(name="report", validate_parameters=False)
+def report_stage(reports_root: str, run_id: str, evaluation: dict, failures: dict[str, str]) -> tuple:
+    ledger = Ledger()
     report_future = submit_uncached(report, reports_root=reports_root, run_id=run_id,
-                                    evaluation={**result, "failures": failures})
+                                    evaluation={**evaluation, "failures": failures})
     directory = ledger.settle({"report": report_future})["report"]
     if isinstance(directory, Exception):
         raise directory
-    return result, directory, ledger.summary()
+    return directory, ledger.summary()
+
+
+class StageClock:
+    """Wall seconds of each stage of one run (the fixed cost of a run, broken down)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, stage: str):
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - started
 
 
 @flow(name="pi2vec-pipeline", task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2))
@@ -295,33 +321,42 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
     checkpoints = tuple(dict.fromkeys([*config.checkpoints, *registered, *(extra_checkpoints or [])]))
     config = PipelineConfig(**{**vars(config), "checkpoints": checkpoints})
     run_id = run_id or new_run_id()
-    catalog.start_run(run_id, {"config_path": config_path, "config_sha": sha256_json(config.to_dict())})
-    ledger = Ledger()
+    catalog.start_run(run_id, {"config_path": config_path, "config_sha": sha256_json(config.to_dict())},
+                      config.zoo.task)
+    ledger, clock = Ledger(), StageClock()
     try:
-        dataset, members, states = domain_stage(store, config, refresh)
+        with clock("domain"):
+            dataset, members, states = domain_stage(store, config, refresh)
         ledger.merge(states)
-        policies, actions, failures, states = policies_stage(store, config, dataset, members, refresh)
+        with clock("policies"):
+            policies, actions, failures, states = policies_stage(store, config, dataset, members, refresh)
         ledger.merge(states)
-        features, encoder_failures, states = features_stage(store, config, dataset, refresh)
+        with clock("features"):
+            features, encoder_failures, states = features_stage(store, config, dataset, refresh)
         failures.update(encoder_failures)
         ledger.merge(states)
         runner = training_task_runner(dask_address, dask_workers)
-        trained, states = training_stage.with_options(task_runner=runner)(
-            store, config, dataset, policies, actions, features, refresh)
+        with clock("training"):
+            trained, states = training_stage.with_options(task_runner=runner)(
+                store, config, dataset, policies, actions, features, refresh)
         ledger.merge(states)
         for policy in list(policies):
             error = trained[policy["policy_id"]]["error"]
             if error is not None:
                 failures[policy["name"]] = error
-                catalog.mark_failed(policy["policy_id"], error)
+                catalog.mark_failed(policy["policy_id"], config.zoo.task, error)
                 policies.remove(policy)
-        ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained))
-        evaluation, directory, states = evaluation_stage(store, reports_root, run_id, config, dataset, policies, features,
-                                                         failures)
+        with clock("catalog"):
+            ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained))
+        with clock("evaluation"):
+            evaluation, states = evaluation_stage(store, run_id, config, dataset, policies, features)
+        ledger.merge(states)
+        with clock("report"):
+            directory, states = report_stage(reports_root, run_id, evaluation, failures)
         ledger.merge(states)
     except BaseException:
-        catalog.finish_run(run_id, "failed", None, ledger.summary())
+        catalog.finish_run(run_id, "failed", None, ledger.summary(), clock.seconds)
         raise
-    catalog.finish_run(run_id, "completed", str(directory), ledger.summary())
+    catalog.finish_run(run_id, "completed", str(directory), ledger.summary(), clock.seconds)
     return {"run_id": run_id, "report_dir": str(directory), "evaluation": evaluation, "failures": failures,
-            "task_states": ledger.summary(), "dataset": dataset}
+            "task_states": ledger.summary(), "dataset": dataset, "stage_seconds": clock.seconds}

@@ -19,11 +19,13 @@ import duckdb
 
 SCHEMA = """
 create table if not exists policies (
-    policy_id varchar primary key,   -- sha256 of the checkpoint bytes or of the expert spec
-    name varchar, reference varchar, kind varchar, task varchar,
+    policy_id varchar,               -- sha256 of the checkpoint bytes or of the expert spec
+    name varchar, reference varchar, kind varchar,
+    task varchar,                    -- the same bytes measured in two tasks are two rows
     added_at timestamp, measured_return double, return_stderr double, success_rate double,
     status varchar,                  -- ok | failed
-    error varchar
+    error varchar,
+    primary key (policy_id, task)
 );
 create table if not exists checkpoints (   -- registered with `pi2vec add`
     path varchar primary key, added_at timestamp
@@ -42,6 +44,8 @@ create table if not exists runs (
     config json, report_dir varchar
 );
 alter table runs add column if not exists task_states json;  -- task name -> {state: count}
+alter table runs add column if not exists task varchar;       -- the setting the run evaluated
+alter table runs add column if not exists stage_seconds json; -- stage -> wall seconds
 create table if not exists predictions (
     run_id varchar, policy_id varchar, representation varchar, predicted_value double,
     measured boolean, primary key (run_id, policy_id, representation)
@@ -52,6 +56,24 @@ create table if not exists metrics (
     primary key (run_id, representation, setting, metric)
 );
 """
+
+# Stores written before policies were keyed by (policy_id, task) get the new key in place.
+MIGRATE_POLICIES_KEY = """
+create table policies_by_task as select * from policies;
+drop table policies;
+create table policies (
+    policy_id varchar, name varchar, reference varchar, kind varchar, task varchar,
+    added_at timestamp, measured_return double, return_stderr double, success_rate double,
+    status varchar, error varchar, primary key (policy_id, task)
+);
+insert into policies select * from policies_by_task;
+drop table policies_by_task;
+"""
+
+
+class MissingCatalogError(FileNotFoundError):
+    """A read-only command was pointed at a store that holds no catalog."""
+
 
 _LOCK = threading.Lock()  # one connection at a time in this process
 LOCK_WAIT_SECONDS = 120.0
@@ -81,6 +103,20 @@ class Catalog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self.transaction() as con:
             con.execute(SCHEMA)
+            key = con.execute("select constraint_column_names from duckdb_constraints() "
+                              "where table_name = 'policies' and constraint_type = 'PRIMARY KEY'").fetchone()
+            if key and list(key[0]) == ["policy_id"]:
+                con.execute(MIGRATE_POLICIES_KEY)
+
+    @classmethod
+    def open_existing(cls, store: str | Path) -> "Catalog":
+        """The store's catalog; raises MissingCatalogError (and creates nothing) if there is none."""
+        path = Path(store) / "pi2vec.duckdb"
+        if not path.is_file():
+            raise MissingCatalogError(
+                f"{store} holds no pi2vec catalog ({path} does not exist): check --store / $PI2VEC_STORE, "
+                "or run `pi2vec run` first")
+        return cls(store)
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
@@ -108,27 +144,31 @@ class Catalog:
 
     def upsert_policy(self, policy_id: str, name: str, reference: str, kind: str, task: str,
                       status: str = "ok", error: str | None = None) -> None:
+        key = [policy_id, task]
         with self.transaction() as con:
-            existing = con.execute("select added_at from policies where policy_id = ?", [policy_id]).fetchone()
+            existing = con.execute("select added_at from policies where policy_id = ? and task = ?", key).fetchone()
             measured = con.execute(
-                "select measured_return, return_stderr, success_rate from policies where policy_id = ?", [policy_id]
+                "select measured_return, return_stderr, success_rate from policies where policy_id = ? and task = ?", key
             ).fetchone() or (None, None, None)
-            con.execute("delete from policies where policy_id = ?", [policy_id])
+            con.execute("delete from policies where policy_id = ? and task = ?", key)
             con.execute(
                 "insert into policies values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [policy_id, name, reference, kind, task, existing[0] if existing else now(), *measured, status, error],
             )
 
-    def set_measured_return(self, policy_id: str, mean: float, stderr: float | None, success_rate: float | None) -> None:
+    def set_measured_return(self, policy_id: str, task: str, mean: float, stderr: float | None,
+                            success_rate: float | None) -> None:
         with self.transaction() as con:
             con.execute(
-                "update policies set measured_return = ?, return_stderr = ?, success_rate = ? where policy_id = ?",
-                [mean, stderr, success_rate, policy_id],
+                "update policies set measured_return = ?, return_stderr = ?, success_rate = ? "
+                "where policy_id = ? and task = ?",
+                [mean, stderr, success_rate, policy_id, task],
             )
 
-    def mark_failed(self, policy_id: str, error: str) -> None:
+    def mark_failed(self, policy_id: str, task: str, error: str) -> None:
         with self.transaction() as con:
-            con.execute("update policies set status = 'failed', error = ? where policy_id = ?", [error, policy_id])
+            con.execute("update policies set status = 'failed', error = ? where policy_id = ? and task = ?",
+                        [error, policy_id, task])
 
     def policies(self, policy_ids: Sequence[str] | None = None) -> list[dict]:
         sql = "select * from policies"
@@ -210,16 +250,19 @@ class Catalog:
             con.execute("update runs set status = 'interrupted' where status = 'running'")
             return count
 
-    def start_run(self, run_id: str, config: dict) -> None:
+    def start_run(self, run_id: str, config: dict, task: str | None = None) -> None:
         with self.transaction() as con:
             con.execute("delete from runs where run_id = ?", [run_id])
-            con.execute("insert into runs (run_id, started_at, status, config) values (?, ?, 'running', ?)",
-                        [run_id, now(), json.dumps(config, default=str)])
+            con.execute("insert into runs (run_id, started_at, status, config, task) values (?, ?, 'running', ?, ?)",
+                        [run_id, now(), json.dumps(config, default=str), task])
 
-    def finish_run(self, run_id: str, status: str, report_dir: str | None, task_states: dict | None = None) -> None:
+    def finish_run(self, run_id: str, status: str, report_dir: str | None, task_states: dict | None = None,
+                   stage_seconds: dict | None = None) -> None:
         with self.transaction() as con:
-            con.execute("update runs set finished_at = ?, status = ?, report_dir = ?, task_states = ? where run_id = ?",
-                        [now(), status, report_dir, json.dumps(task_states or {}), run_id])
+            con.execute("update runs set finished_at = ?, status = ?, report_dir = ?, task_states = ?, "
+                        "stage_seconds = ? where run_id = ?",
+                        [now(), status, report_dir, json.dumps(task_states or {}), json.dumps(stage_seconds or {}),
+                         run_id])
 
     def write_results(self, run_id: str, predictions: list[tuple], metrics: list[tuple]) -> None:
         """predictions: (policy_id, representation, value, measured); metrics: (representation, setting,
@@ -240,7 +283,8 @@ class Catalog:
         """(name, policy_id, representation, predicted) of unmeasured policies, best first."""
         return self.query(
             "select p.name, p.policy_id, r.representation, r.predicted_value from predictions r "
-            "join policies p using (policy_id) where r.run_id = ? and not r.measured "
-            "order by r.predicted_value desc",
+            "join runs using (run_id) join policies p on p.policy_id = r.policy_id "
+            "and (runs.task is null or p.task = runs.task) "  # runs before runs.task: any task
+            "where r.run_id = ? and not r.measured order by r.predicted_value desc",
             [run_id],
         )

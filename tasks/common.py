@@ -1,38 +1,29 @@
 """What every pipeline task shares: the content-addressed cache policy and persisted results.
 
-A task's cache key = its inputs (content hashes, configs, paths) + its own source + the
-source of the project code it runs (pi2vec_core, storage). Results are persisted under
-``<store>/prefect-results``, so a cache hit survives across processes and runs.
+A task's cache key = its inputs (content hashes, configs, paths) + the code it runs: its own
+definition, the helpers it calls and the project modules in its import closure
+(tasks/code_digest.py). Results are persisted under ``<store>/prefect-results``, so a cache
+hit survives across processes and runs.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
 from pathlib import Path
 
 from prefect import Task
-from prefect.cache_policies import INPUTS, TASK_SOURCE, CacheKeyFnPolicy
+from prefect.cache_policies import INPUTS, CacheKeyFnPolicy
 
-import pi2vec_core
-import storage
+from tasks.code_digest import code_digest
 
 RESULTS_DIR = "prefect-results"
 
 
-@functools.cache
-def project_code_digest() -> str:
-    """sha256 over the source of pi2vec_core and storage (a code change invalidates the cache)."""
-    digest = hashlib.sha256()
-    for package in (pi2vec_core, storage):
-        root = Path(package.__file__).parent
-        for path in sorted(root.rglob("*.py")):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
-    return digest.hexdigest()
+def task_code_key(context, parameters) -> str:
+    """The digest of the code the running task depends on (not of the whole project)."""
+    return code_digest(context.task.fn)
 
 
-CONTENT_CACHE = INPUTS + TASK_SOURCE + CacheKeyFnPolicy(cache_key_fn=lambda context, parameters: project_code_digest())
+CONTENT_CACHE = INPUTS + CacheKeyFnPolicy(cache_key_fn=task_code_key)
 
 
 def in_store(task: Task, store: str | Path) -> Task:

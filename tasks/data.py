@@ -8,7 +8,8 @@ from prefect.cache_policies import NO_CACHE
 from pi2vec_core.collection import DatasetConfig, rollout
 from pi2vec_core.policies import load_policy
 from pi2vec_core.zoo import ZooConfig, make_zoo
-from storage.datasets import read_manifest, verify_dataset, write_dataset
+from storage.collected_datasets import write_dataset
+from storage.datasets import read_manifest, verify_dataset
 from storage.files import sha256_json
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress

@@ -100,11 +100,11 @@ def register_policy(store: str, policy: dict) -> None:
 
 
 @task(name="record-outcome", cache_policy=NO_CACHE)
-def record_outcome(store: str, policy_id: str, measurement: dict | None, error: str | None) -> None:
-    """Store a measured return, or mark the policy failed with the message the user sees."""
+def record_outcome(store: str, policy_id: str, task: str, measurement: dict | None, error: str | None) -> None:
+    """Store a measured return in ``task``, or mark the policy failed with the message the user sees."""
     catalog = Catalog(store)
     if error is not None:
-        catalog.mark_failed(policy_id, error)
+        catalog.mark_failed(policy_id, task, error)
     elif measurement is not None:
-        catalog.set_measured_return(policy_id, measurement["mean_return"], measurement.get("stderr"),
+        catalog.set_measured_return(policy_id, task, measurement["mean_return"], measurement.get("stderr"),
                                     measurement.get("success_rate"))

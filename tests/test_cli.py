@@ -20,11 +20,15 @@ def test_evaluate_the_embedded_aops_data():
     assert len(rows) == 2
 
 
-def test_status_and_rank_on_an_empty_store(tmp_path):
-    status = runner.invoke(app, ["status", "--store", str(tmp_path / "empty")])
+def test_read_only_commands_on_a_store_without_a_catalog_say_so_and_create_nothing(tmp_path):
+    store = tmp_path / "empty"
+    status = runner.invoke(app, ["status", "--store", str(store)])
     assert status.exit_code == 0 and "empty (no catalog yet)" in status.output
-    rank = runner.invoke(app, ["rank", "--store", str(tmp_path / "empty")])
-    assert rank.exit_code == 1 and "run `pi2vec run` first" in rank.output
+    for command in ("rank", "report"):
+        result = runner.invoke(app, [command, "--store", str(store)])
+        assert result.exit_code == 1 and "holds no pi2vec catalog" in flat(result.output), command
+        assert "run `pi2vec run` first" in flat(result.output)
+    assert not store.exists()
 
 
 def test_run_rejects_a_bad_config_before_doing_anything(tmp_path):

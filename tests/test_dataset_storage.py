@@ -8,16 +8,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from pi2vec_core.collection import DatasetConfig, collect_demonstrations
-from storage.datasets import (
-    MANIFEST,
-    DatasetIntegrityError,
-    dataset_path,
-    read_images,
-    read_manifest,
-    read_steps,
-    verify_dataset,
-    write_dataset,
-)
+from storage.collected_datasets import dataset_path, write_dataset
+from storage.datasets import MANIFEST, DatasetIntegrityError, read_images, read_manifest, read_steps, verify_dataset
 
 TINY = DatasetConfig(tasks=("drawer-open-v3",), episodes_per_task=2, horizon=6, cameras=("corner", "topview"), resolution=32)
 

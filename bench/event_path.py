@@ -1,0 +1,148 @@
+"""Landing to ranking: a checkpoint renamed into the watched folder, until its predicted rank is in DuckDB.
+
+    .venv/bin/python bench/event_path.py [--config configs/quickstart.toml] [--landings 2]
+
+Runs what production runs, each as its own process: a local Prefect server, `pi2vec serve`
+(the event-triggered deployment) and `pi2vec watch` on a folder, over a store that already
+ran the config. Each landing is broken down by the timestamps the parts leave: the watcher's
+"landed" line, the flow run's creation, start and end on the server, and the first moment
+the new checkpoint's prediction can be read from DuckDB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from deploy.server import api_url, free_port, start_server, stop  # noqa: E402
+from study_common import save_random_policy  # noqa: E402
+
+
+class TimestampedLines:
+    """Reads a process's stdout in a thread, keeping (time.time(), line)."""
+
+    def __init__(self, process: subprocess.Popen):
+        self.lines: list[tuple[float, str]] = []
+        self._thread = threading.Thread(target=self._read, args=(process,), daemon=True)
+        self._thread.start()
+
+    def _read(self, process):
+        for line in process.stdout:
+            self.lines.append((time.time(), line.rstrip()))
+
+    def first(self, text: str) -> float | None:
+        return next((t for t, line in self.lines if text in line), None)
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.2):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise SystemExit(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def triggered_runs() -> list:
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
+
+    with get_client(sync_client=True) as client:
+        deployments = client.read_deployments(
+            deployment_filter=DeploymentFilter(name=DeploymentFilterName(any_=["on-checkpoint"])))
+        if not deployments:
+            return []
+        return client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployments[0].id]}))
+
+
+def ranked_at(store: Path, name: str) -> float | None:
+    """time.time() once DuckDB holds a prediction for the checkpoint named ``name``, else None."""
+    import duckdb
+
+    try:
+        con = duckdb.connect(str(store / "pi2vec.duckdb"), read_only=True)
+    except duckdb.Error:
+        return None  # the pipeline holds the write lock right now
+    try:
+        rows = con.execute("select count(*) from predictions r join policies p using (policy_id) "
+                           "where p.name = ? and not r.measured", [name]).fetchall()
+    except duckdb.Error:
+        return None
+    finally:
+        con.close()
+    return time.time() if rows[0][0] else None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=REPO / "configs" / "quickstart.toml")
+    parser.add_argument("--landings", type=int, default=2, help="checkpoints landed one after another")
+    parser.add_argument("--watch-interval", type=float, default=None, help="`pi2vec watch --interval` (default: its own)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="pi2vec-event-") as tmp:
+        work = Path(tmp)
+        store, landing, home = work / "store", work / "landing", work / "prefect-home"
+        landing.mkdir()
+        port = free_port()
+        server = start_server(home, port=port)
+        env = {**os.environ, "PREFECT_API_URL": api_url(port=port), "PREFECT_HOME": str(home)}
+        os.environ.update(PREFECT_API_URL=env["PREFECT_API_URL"], PREFECT_HOME=str(home))
+        common = ["--config", str(args.config), "--store", str(store), "--reports", str(work / "reports")]
+        processes = []
+        try:
+            base = subprocess.run([sys.executable, "-m", "flows.cli", "run", *common], cwd=REPO, env=env,
+                                  capture_output=True, text=True)
+            if base.returncode != 0:
+                raise SystemExit(f"base run failed:\n{base.stdout[-2000:]}\n{base.stderr[-2000:]}")
+            serving = subprocess.Popen([sys.executable, "-m", "flows.cli", "serve", *common], cwd=REPO, env=env,
+                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                       start_new_session=True)
+            interval = [] if args.watch_interval is None else ["--interval", str(args.watch_interval)]
+            watching = subprocess.Popen([sys.executable, "-m", "flows.cli", "watch", str(landing), "--store", str(store),
+                                         *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+            processes = [serving, watching]
+            serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
+            wait_for(lambda: watch_log.first("watching"), 120, "the watcher")
+            wait_for(lambda: serve_log.first("Your deployments are being served"), 180, "the served deployments")
+            rows = []
+            for i in range(args.landings):
+                name = f"landed-{i}"
+                partial = save_random_policy(landing / f"{name}.pt.part", seed=9000 + i)
+                known = {r.id for r in triggered_runs()}
+                landed = time.time()
+                os.rename(partial, landing / f"{name}.pt")
+                ranked = wait_for(lambda: ranked_at(store, name), 600, f"the ranking of {name}")
+                run = wait_for(lambda: [r for r in triggered_runs() if r.id not in known and r.end_time], 120,
+                               "the flow run's end")[0]
+                emitted = watch_log.first(f"{name}.pt")
+                created, started, ended = (t.timestamp() for t in (run.created, run.start_time, run.end_time))
+                rows.append({"landing → event emitted (watch scans)": emitted - landed,
+                             "event → flow run created (trigger)": created - emitted,
+                             "created → started (runner poll, process start)": started - created,
+                             "started → ranking in DuckDB": ranked - started,
+                             "landing → ranking": ranked - landed,
+                             "flow run (start → end)": ended - started})
+                print(f"{name}: landing to ranking {ranked - landed:.1f} s", flush=True)
+        finally:
+            for process in processes:
+                stop(process)
+            stop(server)
+    print(f"\nconfig: {args.config}; {args.landings} landing(s), one after another\n")
+    print("| phase | " + " | ".join(f"landing {i + 1}" for i in range(len(rows))) + " |\n|---|" + "---|" * len(rows))
+    for phase in rows[0]:
+        print(f"| {phase} | " + " | ".join(f"{row[phase]:.1f}" for row in rows) + " |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,184 @@
+"""Per-task cache keys follow the code each task runs (tasks/code_digest.py), and a first run on a
+cold machine does not time out.
+
+The edit tests work on a copy of the project, run as CLI processes from that copy, and read
+each run's task states from the copy's DuckDB catalog (``runs.task_states``).
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from storage.catalog import Catalog
+from tasks.code_digest import code_modules
+from tasks.data import build_zoo, collect_dataset, measure_return
+from tasks.features import encode_view, prepare_features
+from tasks.policy import act, train_fqe, train_psi
+
+ROOT = Path(__file__).resolve().parents[1]
+METAWORLD_DOMAIN = {"pi2vec_core.envs", "pi2vec_core.collection", "pi2vec_core.zoo"}
+UPSTREAM_OF_PSI = ("collect-dataset", "make-zoo", "measure-return", "act", "encode-view", "prepare-features")
+ZOO = 5  # tests/configs/tiny.toml
+TASKS = "act train_psi train_fqe collect_dataset build_zoo measure_return encode_view prepare_features".split()
+
+
+def test_psi_training_does_not_depend_on_the_metaworld_domain():
+    for task in (train_psi, train_fqe, encode_view, prepare_features):
+        assert not METAWORLD_DOMAIN & set(code_modules(task)), task.name
+    assert "pi2vec_core.successor" in code_modules(train_psi)
+    assert "pi2vec_core.envs" in code_modules(collect_dataset)
+
+
+def test_upstream_tasks_do_not_depend_on_the_psi_trainer():
+    for task in (act, collect_dataset, build_zoo, measure_return, encode_view, prepare_features):
+        assert "pi2vec_core.successor" not in code_modules(task), task.name
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory) -> Path:
+    """A copy of the project's code and configs (edited by the tests below, never the real tree)."""
+    copy = tmp_path_factory.mktemp("project")
+    for package in ("pi2vec_core", "storage", "tasks", "flows", "deploy", "configs"):
+        shutil.copytree(ROOT / package, copy / package, ignore=shutil.ignore_patterns("__pycache__"))
+    (copy / "tests" / "configs").mkdir(parents=True)
+    shutil.copy(ROOT / "tests" / "configs" / "tiny.toml", copy / "tests" / "configs")
+    return copy
+
+
+def run_python(project: Path, code: str, env: dict | None = None) -> str:
+    done = subprocess.run([sys.executable, "-c", code], cwd=project, capture_output=True, text=True, timeout=300,
+                          env={**(env or os.environ), "PYTHONPATH": str(project)})
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def digests(project: Path) -> dict[str, str]:
+    code = ("import json, tasks, tasks.data as d, tasks.features as f, tasks.policy as p\n"
+            f"assert tasks.__file__.startswith({str(project)!r}), tasks.__file__\n"
+            "from tasks.code_digest import code_digest\n"
+            f"names = {TASKS!r}\n"
+            "mods = [p, d, f]\n"
+            "print(json.dumps({n: code_digest(next(getattr(m, n) for m in mods if hasattr(m, n))) for n in names}))\n")
+    return json.loads(run_python(project, code).strip().splitlines()[-1])
+
+
+def edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert old in text, f"{path} no longer contains {old!r}: update this test"
+    path.write_text(text.replace(old, new, 1))
+
+
+def test_a_comment_changes_no_key_and_code_changes_only_their_dependants(tmp_path, project):
+    copy = tmp_path / "digests"
+    shutil.copytree(project, copy)
+    before = digests(copy)
+    envs, successor = copy / "pi2vec_core" / "envs.py", copy / "pi2vec_core" / "successor.py"
+    edit(envs, "from __future__ import annotations\n", "from __future__ import annotations\n# a comment\n")
+    edit(successor, "from __future__ import annotations\n", "from __future__ import annotations\n\n\n# reformatted\n")
+    assert digests(copy) == before
+    envs.write_text(envs.read_text() + "\n\ndef _added_to_the_domain():\n    return 1\n")
+    after_envs = digests(copy)
+    changed = {name for name in TASKS if after_envs[name] != before[name]}
+    assert changed == {"act", "collect_dataset", "build_zoo", "measure_return"}
+    successor.write_text(successor.read_text() + "\n\ndef _added_to_the_trainer():\n    return 1\n")
+    after_successor = digests(copy)
+    assert {name for name in TASKS if after_successor[name] != after_envs[name]} == {"train_psi", "train_fqe"}
+
+
+# -- whole runs, as CLI processes from the copy -------------------------------------------------
+
+
+def cli_run(project: Path, store: Path, env: dict) -> dict[str, dict[str, int]]:
+    """Run `pi2vec run` on the tiny config from ``project``; return the run's task states."""
+    done = subprocess.run(
+        [sys.executable, "-m", "flows.cli", "run", "--config", "tests/configs/tiny.toml", "--store", str(store),
+         "--reports", str(store / "reports")],
+        cwd=project, env={**env, "PYTHONPATH": str(project)}, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    assert "tasks run:" in done.stdout
+    (states,), = Catalog(store).query("select task_states from runs where status = 'completed' "
+                                      "order by finished_at desc limit 1")
+    return {task: counts for task, counts in json.loads(states).items()}
+
+
+def completed(states: dict, task: str) -> int:
+    return states.get(task, {}).get("Completed", 0)
+
+
+def busy_cpus() -> list[subprocess.Popen]:
+    """One spinning process per core (killed by the caller)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+
+
+@pytest.fixture(scope="module")
+def cold_env(tmp_path_factory) -> dict:
+    """No PREFECT_API_URL and a new, empty PREFECT_HOME: what a fresh clone's `make run` sees."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    env["PREFECT_HOME"] = str(tmp_path_factory.mktemp("cold-prefect-home"))
+    env["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
+    return env
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("edited-store")
+
+
+@pytest.fixture(scope="module")
+def first_run(project, store, cold_env) -> dict:
+    """The first run ever on a cold Prefect home, with every core kept busy by other processes."""
+    spinners = busy_cpus()
+    try:
+        return cli_run(project, store, cold_env)
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
+
+
+def test_first_run_with_a_cold_prefect_home_on_busy_cpus_succeeds(first_run, cold_env):
+    assert completed(first_run, "train-psi") == ZOO * 4
+    assert (Path(cold_env["PREFECT_HOME"]) / "pi2vec-temporary-server.log").is_file()
+    leftover = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and cold_env["PREFECT_HOME"].encode() in (proc / "environ").read_bytes() \
+                    and b"server" in (proc / "cmdline").read_bytes():
+                leftover.append(proc.name)
+        except OSError:
+            continue
+    assert not leftover, f"the temporary server outlived the run: pids {leftover}"
+
+
+def test_editing_metaworld_domain_code_reruns_no_train_psi(project, store, first_run, cold_env):
+    envs = project / "pi2vec_core" / "envs.py"
+    envs.write_text(envs.read_text() + "\n# a comment\n\ndef _added_to_the_domain():\n    return 2\n")
+    states = cli_run(project, store, cold_env)
+    assert completed(states, "collect-dataset") == 1  # the domain's code is in its key ...
+    assert completed(states, "train-psi") == 0  # ... and not in ψ's
+    assert states["train-psi"].get("Cached", 0) == ZOO * 4
+
+
+def test_editing_the_psi_trainer_reruns_every_train_psi_and_nothing_upstream(project, store, first_run, cold_env):
+    successor = project / "pi2vec_core" / "successor.py"
+    successor.write_text(successor.read_text() + "\n\ndef _added_to_the_trainer():\n    return 3\n")
+    states = cli_run(project, store, cold_env)
+    assert completed(states, "train-psi") == ZOO * 4
+    for task in UPSTREAM_OF_PSI:
+        assert completed(states, task) == 0, (task, states[task])
+
+
+def test_a_temporary_server_that_cannot_start_in_time_is_a_clear_error(project, tmp_path, cold_env):
+    env = {**cold_env, "PI2VEC_SERVER_STARTUP_TIMEOUT": "0.01", "PYTHONPATH": str(project),
+           "PREFECT_HOME": str(tmp_path / "home")}
+    done = subprocess.run([sys.executable, "-m", "flows.cli", "run", "--config", "tests/configs/tiny.toml",
+                           "--store", str(tmp_path / "store")], cwd=project, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 1
+    assert "could not start a temporary Prefect server" in done.stderr
+    assert "PI2VEC_SERVER_STARTUP_TIMEOUT" in done.stderr and "pi2vec server" in done.stderr
