@@ -35,7 +35,7 @@ from tasks.common import in_store
 from tasks.data import build_zoo, collect_dataset, measure_return, verify
 from tasks.evaluate import evaluate
 from tasks.features import STATE_VIEW, encode_view, prepare_features
-from tasks.policy import act, aggregate, record_outcome, register_policy, train_fqe, train_psi
+from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.report import report
 
 
@@ -70,14 +70,14 @@ def _task_name(future: PrefectFuture) -> str:
     return getattr(future, "_task_name", None) or future.task_run_id.hex
 
 
-def submit(ledger: Ledger, task, results_store: str, refresh: bool, **kwargs) -> PrefectFuture:
+def submit(ledger: Ledger, task, results_store: str, refresh: bool, /, **kwargs) -> PrefectFuture:
     """Submit a cached task whose results live in ``results_store``."""
     future = in_store(task, results_store).with_options(refresh_cache=refresh).submit(**kwargs)
     future._task_name = task.name
     return future
 
 
-def submit_uncached(task, **kwargs) -> PrefectFuture:
+def submit_uncached(task, /, **kwargs) -> PrefectFuture:
     """Submit a task that runs every time (catalog writes, verification, evaluation)."""
     future = task.submit(**kwargs)
     future._task_name = task.name
@@ -88,8 +88,13 @@ def new_run_id() -> str:
     return f"{datetime.now():%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
 
 
+# Threads of the training stage: cache hits are API round trips, so many run side by side; the
+# trainings themselves are bounded by the cores inside the tasks (tasks.policy.TRAINING_SLOTS).
+TRAINING_STAGE_THREADS = 16
+
+
 def training_task_runner(dask_address: str | None = None, dask_workers: int | None = None):
-    """Threads bounded by the cores (default), an existing Dask cluster, or a LocalCluster."""
+    """Threads (default), an existing Dask cluster, or a LocalCluster."""
     if dask_address and dask_workers:
         raise ValueError("give either dask_address (an existing cluster) or dask_workers (a LocalCluster), not both")
     if dask_address or dask_workers:
@@ -98,7 +103,7 @@ def training_task_runner(dask_address: str | None = None, dask_workers: int | No
         if dask_address:
             return DaskTaskRunner(address=dask_address)
         return DaskTaskRunner(cluster_kwargs={"n_workers": dask_workers, "threads_per_worker": 1, "processes": True})
-    return ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2)
+    return ThreadPoolTaskRunner(max_workers=TRAINING_STAGE_THREADS)
 
 
 @flow(name="domain", validate_parameters=False)
@@ -139,8 +144,10 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
             failures[member["name"]] = str(error)
             continue
         policies.append({**member, "policy_id": policy_id, "task": config.zoo.task})
-    for policy in policies:
-        register_policy.submit(store=store, policy=policy).wait()
+    registered = ledger.settle({"register": submit_uncached(register_policies, store=store, env_task=config.zoo.task,
+                                                            policies=policies)})["register"]
+    if isinstance(registered, Exception):
+        raise registered
     gt = config.ground_truth
     measures = {
         p["policy_id"]: submit(ledger, measure_return, store, refresh, reference=p["reference"], policy_id=p["policy_id"],
@@ -154,7 +161,7 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
         for p in policies
     }
     measured, acted = ledger.settle(measures), ledger.settle(actions)
-    ready = []
+    ready, outcomes = [], []
     for policy in policies:
         pid = policy["policy_id"]
         error = acted[pid] if isinstance(acted[pid], Exception) else measured.get(pid) if isinstance(measured.get(pid), Exception) else None
@@ -162,13 +169,16 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
         measurement = measured.get(pid) if not isinstance(measured.get(pid), Exception) else None
         if measurement is None and isinstance(policy["metadata"].get("measured_return"), (int, float)):
             measurement = {"mean_return": float(policy["metadata"]["measured_return"])}  # from the sidecar
-        record_outcome.submit(store=store, policy_id=pid, task=config.zoo.task, measurement=measurement,
-                              error=None if error is None else str(error)).wait()
+        outcomes.append({"policy_id": pid, "measurement": measurement, "error": None if error is None else str(error)})
         if error is not None:
             failures[policy["name"]] = str(error)
             continue
         policy["measured_return"] = measurement["mean_return"] if measurement else None
         ready.append(policy)
+    recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, env_task=config.zoo.task,
+                                                        outcomes=outcomes)})["record"]
+    if isinstance(recorded, Exception):
+        raise recorded
     return ready, {p["policy_id"]: acted[p["policy_id"]] for p in ready}, failures, ledger.summary()
 
 
@@ -243,17 +253,13 @@ def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: l
                   trained: dict[str, dict]) -> dict:
     """Ψ, Actions and FQE rows of this run's D_can into DuckDB (every run: the catalog is the truth)."""
     ledger = Ledger()
-    key, canonical = config.evaluation.catalog_key(dataset["key"]), config.evaluation.canonical
-    futures = {
-        p["policy_id"]: submit_uncached(aggregate, store=store, policy_id=p["policy_id"], dataset_key=key,
-                                        dataset_path=dataset["path"], actions=actions[p["policy_id"]],
-                                        canonical=canonical, psi=trained[p["policy_id"]]["psi"],
-                                        fqe=trained[p["policy_id"]]["fqe"])
-        for p in policies
-    }
-    for value in ledger.settle(futures).values():
-        if isinstance(value, Exception):
-            raise value
+    branches = [{"policy_id": p["policy_id"], "actions": actions[p["policy_id"]], "psi": trained[p["policy_id"]]["psi"],
+                 "fqe": trained[p["policy_id"]]["fqe"]} for p in policies]
+    future = submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset["key"]),
+                             dataset_path=dataset["path"], canonical=config.evaluation.canonical, branches=branches)
+    written = ledger.settle({"aggregate": future})["aggregate"]
+    if isinstance(written, Exception):
+        raise written
     return ledger.summary()
 
 

@@ -144,31 +144,39 @@ class Catalog:
 
     def upsert_policy(self, policy_id: str, name: str, reference: str, kind: str, task: str,
                       status: str = "ok", error: str | None = None) -> None:
-        key = [policy_id, task]
+        self.upsert_policies([(policy_id, name, reference, kind, task, status, error)])
+
+    def upsert_policies(self, rows: Sequence[tuple]) -> None:
+        """(policy_id, name, reference, kind, task, status, error) rows, in one transaction; a known
+        (policy, task) keeps its added_at and measured return."""
         with self.transaction() as con:
-            existing = con.execute("select added_at from policies where policy_id = ? and task = ?", key).fetchone()
-            measured = con.execute(
-                "select measured_return, return_stderr, success_rate from policies where policy_id = ? and task = ?", key
-            ).fetchone() or (None, None, None)
-            con.execute("delete from policies where policy_id = ? and task = ?", key)
-            con.execute(
-                "insert into policies values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [policy_id, name, reference, kind, task, existing[0] if existing else now(), *measured, status, error],
-            )
+            for policy_id, name, reference, kind, task, status, error in rows:
+                key = [policy_id, task]
+                kept = con.execute(
+                    "select added_at, measured_return, return_stderr, success_rate from policies "
+                    "where policy_id = ? and task = ?", key).fetchone() or (now(), None, None, None)
+                con.execute("delete from policies where policy_id = ? and task = ?", key)
+                con.execute("insert into policies values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                            [policy_id, name, reference, kind, task, *kept, status, error])
 
     def set_measured_return(self, policy_id: str, task: str, mean: float, stderr: float | None,
                             success_rate: float | None) -> None:
-        with self.transaction() as con:
-            con.execute(
-                "update policies set measured_return = ?, return_stderr = ?, success_rate = ? "
-                "where policy_id = ? and task = ?",
-                [mean, stderr, success_rate, policy_id, task],
-            )
+        self.record_outcomes(task, [(policy_id, (mean, stderr, success_rate), None)])
 
     def mark_failed(self, policy_id: str, task: str, error: str) -> None:
+        self.record_outcomes(task, [(policy_id, None, error)])
+
+    def record_outcomes(self, task: str, outcomes: Sequence[tuple]) -> None:
+        """(policy_id, (mean, stderr, success_rate) or None, error or None) per policy, in one
+        transaction: an error marks the policy failed, else a measurement is stored."""
         with self.transaction() as con:
-            con.execute("update policies set status = 'failed', error = ? where policy_id = ? and task = ?",
-                        [error, policy_id, task])
+            for policy_id, measurement, error in outcomes:
+                if error is not None:
+                    con.execute("update policies set status = 'failed', error = ? where policy_id = ? and task = ?",
+                                [error, policy_id, task])
+                elif measurement is not None:
+                    con.execute("update policies set measured_return = ?, return_stderr = ?, success_rate = ? "
+                                "where policy_id = ? and task = ?", [*measurement, policy_id, task])
 
     def policies(self, policy_ids: Sequence[str] | None = None) -> list[dict]:
         sql = "select * from policies"
@@ -199,20 +207,26 @@ class Catalog:
 
     def upsert_psi(self, policy_id: str, encoder: str, variant: str, dataset_key: str, sf_key: str,
                    vector: Sequence[float]) -> None:
-        with self.transaction() as con:
-            con.execute(
-                "delete from psi where policy_id = ? and encoder = ? and variant = ? and dataset_key = ?",
-                [policy_id, encoder, variant, dataset_key],
-            )
-            con.execute("insert into psi values (?, ?, ?, ?, ?, ?, ?)",
-                        [policy_id, encoder, variant, dataset_key, sf_key, list(map(float, vector)), now()])
+        self.upsert_representations(dataset_key, [(policy_id, encoder, variant, sf_key, vector)], [])
 
     def upsert_baseline(self, policy_id: str, baseline: str, dataset_key: str, vector: Sequence[float]) -> None:
+        self.upsert_representations(dataset_key, [], [(policy_id, baseline, vector)])
+
+    def upsert_representations(self, dataset_key: str, psi: Sequence[tuple], baselines: Sequence[tuple]) -> None:
+        """Ψ rows (policy_id, encoder, variant, sf_key, vector) and baseline rows (policy_id, baseline,
+        vector) of one D_can, replacing the rows with the same key, in one transaction."""
         with self.transaction() as con:
-            con.execute("delete from baselines where policy_id = ? and baseline = ? and dataset_key = ?",
-                        [policy_id, baseline, dataset_key])
-            con.execute("insert into baselines values (?, ?, ?, ?, ?)",
-                        [policy_id, baseline, dataset_key, list(map(float, vector)), now()])
+            for policy_id, encoder, variant, sf_key, vector in psi:
+                con.execute(
+                    "delete from psi where policy_id = ? and encoder = ? and variant = ? and dataset_key = ?",
+                    [policy_id, encoder, variant, dataset_key])
+                con.execute("insert into psi values (?, ?, ?, ?, ?, ?, ?)",
+                            [policy_id, encoder, variant, dataset_key, sf_key, list(map(float, vector)), now()])
+            for policy_id, baseline, vector in baselines:
+                con.execute("delete from baselines where policy_id = ? and baseline = ? and dataset_key = ?",
+                            [policy_id, baseline, dataset_key])
+                con.execute("insert into baselines values (?, ?, ?, ?, ?)",
+                            [policy_id, baseline, dataset_key, list(map(float, vector)), now()])
 
     def psi_vectors(self, dataset_key: str, policy_ids: Sequence[str]) -> dict[tuple[str, str], dict[str, list[float]]]:
         """(encoder, variant) -> policy_id -> Ψ, for the given policies."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,11 @@ from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_manifest, read_steps
 from storage.files import atomic_file, sha256_json
+
+
+# The training stage runs many threads, so that cache hits are looked up side by side instead of
+# queueing behind trainings; at most one training per core computes at a time in this process.
+TRAINING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
 
 
 @task(name="act")
@@ -47,9 +54,10 @@ def train_psi(
     """Train ψ_π for one (policy, encoder, variant) and return Ψ_π over D_can."""
     config = SFConfig.from_dict(successor)
     steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
-    phi = read_matrix(features["path"], "phi")
-    result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
-                             variant, config, canonical_rows)
+    with TRAINING_SLOTS:  # the body runs only on a cache miss
+        phi = read_matrix(features["path"], "phi")
+        result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
+                                 variant, config, canonical_rows)
     key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
@@ -67,44 +75,54 @@ def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, a
     observations = steps["observation"]
     statistics = StateStatistics.from_observations(observations)
     inputs = (observations - statistics.mean) / statistics.std
-    value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
-                             read_matrix(actions["path"], "action"), config, canonical_rows)
+    with TRAINING_SLOTS:
+        value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
+                                 read_matrix(actions["path"], "action"), config, canonical_rows)
     return {"value": value}
 
 
 @task(name="aggregate", cache_policy=NO_CACHE)
-def aggregate(store: str, policy_id: str, dataset_key: str, dataset_path: str, actions: dict, canonical: dict,
-              psi: dict[str, dict], fqe: dict | None) -> int:
-    """Write the policy's Ψ (one per encoder/variant), Actions and FQE rows into DuckDB.
+def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, branches: list[dict]) -> int:
+    """Write every policy's Ψ (one per encoder/variant), Actions and FQE rows into DuckDB, in one transaction.
 
-    Uncached, like register-policy: a config switched back to an earlier one must rewrite the
-    rows that the run in between replaced (the catalog holds one Ψ per key, the current one).
+    ``branches``: per policy, its policy_id, actions file, trained Ψ (label -> train-psi result)
+    and FQE result (or None). Uncached, like register-policies: a config switched back to an
+    earlier one must rewrite the rows that the run in between replaced (the catalog holds one Ψ
+    per key, the current one).
     """
-    catalog = Catalog(store)
-    for label, trained in psi.items():
-        encoder, variant = label.split("/")
-        catalog.upsert_psi(policy_id, encoder, variant, dataset_key, trained["sf_key"], trained["psi"])
     _, canonical_rows = _dataset_arrays(dataset_path, canonical)
-    vector = policy_actions_representation(read_matrix(actions["path"], "action"), canonical_rows)
-    catalog.upsert_baseline(policy_id, "actions", dataset_key, vector.tolist())
-    if fqe is not None:
-        catalog.upsert_baseline(policy_id, "fqe", dataset_key, [fqe["value"]])
+    psi, baselines = [], []
+    for branch in branches:
+        pid = branch["policy_id"]
+        for label, trained in branch["psi"].items():
+            encoder, variant = label.split("/")
+            psi.append((pid, encoder, variant, trained["sf_key"], trained["psi"]))
+        vector = policy_actions_representation(read_matrix(branch["actions"]["path"], "action"), canonical_rows)
+        baselines.append((pid, "actions", vector.tolist()))
+        if branch["fqe"] is not None:
+            baselines.append((pid, "fqe", [branch["fqe"]["value"]]))
+    Catalog(store).upsert_representations(dataset_key, psi, baselines)
     return len(psi)
 
 
-@task(name="register-policy", cache_policy=NO_CACHE)
-def register_policy(store: str, policy: dict) -> None:
-    """Record a policy in the catalog (uncached: the catalog is the source of truth)."""
-    Catalog(store).upsert_policy(policy["policy_id"], policy["name"], policy["reference"], policy["kind"],
-                                 policy["task"], "ok", None)
+@task(name="register-policies", cache_policy=NO_CACHE)
+def register_policies(store: str, env_task: str, policies: list[dict]) -> None:
+    """Record the run's policies of ``env_task`` in the catalog (uncached: the catalog is the source of truth)."""
+    Catalog(store).upsert_policies([(p["policy_id"], p["name"], p["reference"], p["kind"], env_task, "ok", None)
+                                    for p in policies])
 
 
-@task(name="record-outcome", cache_policy=NO_CACHE)
-def record_outcome(store: str, policy_id: str, task: str, measurement: dict | None, error: str | None) -> None:
-    """Store a measured return in ``task``, or mark the policy failed with the message the user sees."""
-    catalog = Catalog(store)
-    if error is not None:
-        catalog.mark_failed(policy_id, task, error)
-    elif measurement is not None:
-        catalog.set_measured_return(policy_id, task, measurement["mean_return"], measurement.get("stderr"),
-                                    measurement.get("success_rate"))
+@task(name="record-outcomes", cache_policy=NO_CACHE)
+def record_outcomes(store: str, env_task: str, outcomes: list[dict]) -> None:
+    """Per policy of ``env_task``: store its measured return, or mark it failed with the message the user sees.
+
+    ``outcomes``: dicts with policy_id, measurement (mean_return, stderr, success_rate, or None)
+    and error (None when it did not fail).
+    """
+    rows = []
+    for outcome in outcomes:
+        m = outcome["measurement"]
+        rows.append((outcome["policy_id"],
+                     None if m is None else (m["mean_return"], m.get("stderr"), m.get("success_rate")),
+                     outcome["error"]))
+    Catalog(store).record_outcomes(env_task, rows)

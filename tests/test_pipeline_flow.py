@@ -63,7 +63,8 @@ def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
 def test_rerun_is_all_cache_hits(store, first):
     again = run(store)
     for task, states in again["task_states"].items():
-        if task not in ("verify-dataset", "aggregate", "evaluate", "report"):  # these run every time by design
+        if task not in ("verify-dataset", "register-policies", "record-outcomes", "aggregate", "evaluate",
+                        "report"):  # these run every time by design
             assert states.get("Completed", 0) == 0, (task, states)
 
 
@@ -73,7 +74,7 @@ def test_new_checkpoint_runs_only_its_branch_and_is_ranked(store, first, tmp_pat
     assert counts(added, "act") == (1, ZOO)
     assert counts(added, "train-psi") == (4, ZOO * 4)
     assert counts(added, "train-fqe") == (1, ZOO)
-    assert counts(added, "aggregate") == (ZOO + 1, 0)  # catalog writes are never cached
+    assert counts(added, "aggregate") == (1, 0)  # catalog writes are never cached: one transaction a run
     for task in ("collect-dataset", "make-zoo", "measure-return", "encode-view", "prepare-features"):
         assert counts(added, task)[0] == 0, task
     assert [r["name"] for r in added["evaluation"]["ranking"]] == ["candidate"]

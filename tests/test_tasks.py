@@ -13,7 +13,7 @@ from storage.catalog import Catalog
 from tasks.data import build_zoo, collect_dataset, measure_return
 from tasks.evaluate import evaluate
 from tasks.features import encode_view, prepare_features
-from tasks.policy import act, aggregate, register_policy, train_fqe, train_psi
+from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.report import report
 
 CONFIG = load_config(Path(__file__).parent / "configs" / "tiny.toml")
@@ -88,21 +88,32 @@ def test_act_writes_actions_and_rejects_a_bad_checkpoint(store, dataset, acted, 
 def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, acted, tmp_path):
     successor = CONFIG.successor.to_dict()
     catalog = Catalog(store)
-    policies = []
+    policies, branches = [], []
+    register_policies.fn(store, "drawer-open-v3", [
+        {**m, "policy_id": policy_identity(m["reference"]), "kind": m["metadata"]["kind"]} for m in zoo])
     for member, value in zip(zoo, [1.0, 5.0, 9.0, 3.0, 0.5]):
         pid = policy_identity(member["reference"])
-        register_policy.fn(store, {**member, "policy_id": pid, "kind": member["metadata"]["kind"], "task": "drawer-open-v3"})
         trained = {f"{name}/{variant}": train_psi.fn(store, pid, dataset["path"], dataset["sha"], features[name],
                                                       acted[member["name"]], variant, successor, CANONICAL)
                    for name in features for variant in ("phi", "delta")}
         assert len(trained["state/phi"]["psi"]) == 4 and Path(trained["state/phi"]["sf_path"]).is_file()
         fqe = train_fqe.fn(store, pid, dataset["path"], dataset["sha"], acted[member["name"]], successor, CANONICAL)
         assert np.isfinite(fqe["value"])
-        assert aggregate.fn(store, pid, dataset["key"], dataset["path"], acted[member["name"]], CANONICAL, trained, fqe) == 4
+        branches.append({"policy_id": pid, "actions": acted[member["name"]], "psi": trained, "fqe": fqe})
         policies.append({"policy_id": pid, "name": member["name"], "measured_return": value})
+    assert aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches) == 5 * 4
     policies[-1]["measured_return"] = None  # one unmeasured policy gets ranked
     (count,), = catalog.query("select count(*) from psi")
     assert count == 5 * 4
+    (baselines,), = catalog.query("select count(*) from baselines")
+    assert baselines == 5 * 2  # actions and FQE per policy
+    record_outcomes.fn(store, "drawer-open-v3", [
+        {"policy_id": policies[0]["policy_id"], "measurement": {"mean_return": 1.0, "stderr": 0.1}, "error": None},
+        {"policy_id": policies[1]["policy_id"], "measurement": None, "error": "broken: fix the checkpoint"}])
+    assert catalog.query("select status, measured_return from policies where policy_id = ?",
+                         [policies[0]["policy_id"]]) == [("ok", 1.0)]
+    assert catalog.query("select status, error from policies where policy_id = ?",
+                         [policies[1]["policy_id"]]) == [("failed", "broken: fix the checkpoint")]
     labels = {f"{n}/{v}": features[n] for n in features for v in ("phi", "delta")}
     result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, dataset["key"], policies, labels,
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True}, 0.99)
