@@ -54,7 +54,12 @@ def timed(env: dict, label: str, *args: str) -> tuple[float, str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=REPO / "configs" / "quickstart.toml")
+    parser.add_argument("--compare-training-threads", metavar="A,B", default=None,
+                        help="instead of the cold run: `add` on two copies of the store with "
+                             "PI2VEC_TRAINING_THREADS=A and =B, alternating, two new checkpoints each")
     args = parser.parse_args()
+    if args.compare_training_threads:
+        return compare_training_threads(args.config, [int(n) for n in args.compare_training_threads.split(",")])
     with tempfile.TemporaryDirectory(prefix="pi2vec-incremental-") as tmp:
         work = Path(tmp)
         checkpoint = save_random_policy(work / "new-checkpoint.pt", seed=4242)  # bytes no store has seen
@@ -80,6 +85,34 @@ def main() -> None:
     print("\n| phase | " + " | ".join(PHASES) + " |\n|---|" + "---|" * len(PHASES))
     for phase in PHASES["add"]:
         print(f"| {phase} | " + " | ".join(f"{PHASES[run].get(phase, 0.0):.1f}" for run in PHASES) + " |")
+
+
+def compare_training_threads(config: Path, widths: list[int]) -> None:
+    """`add` wall time and training stage with each width: four adds on one store, in the order A B B A.
+
+    (One store: a copied store would miss every cache entry, since task inputs hold its path.)
+    """
+    with tempfile.TemporaryDirectory(prefix="pi2vec-threads-") as tmp:
+        work = Path(tmp)
+        port = free_port()
+        server = start_server(work / "prefect-home", port=port)
+        env = {**os.environ, "PREFECT_API_URL": api_url(port=port), "PREFECT_HOME": str(work / "prefect-home")}
+        common = ["--config", str(config), "--store", str(work / "store"), "--reports", str(work / "reports")]
+        results = {width: [] for width in widths}
+        try:
+            timed(env, "base run", "run", *common)
+            for i, width in enumerate([widths[0], widths[1], widths[1], widths[0]]):
+                checkpoint = save_random_policy(work / f"new-{i}.pt", seed=5000 + i)
+                seconds, _ = timed({**env, "PI2VEC_TRAINING_THREADS": str(width)}, f"add {i}", "add",
+                                   str(checkpoint), *common)
+                results[width].append((seconds, PHASES[f"add {i}"]["training"]))
+        finally:
+            stop(server)
+    print(f"config: {config}; four adds of one new checkpoint each on one store, widths in the order A B B A")
+    for width, runs in results.items():
+        print(f"PI2VEC_TRAINING_THREADS={width}: add " + ", ".join(f"{s:.1f} s (training {t:.1f} s)" for s, t in runs))
+    a, b = (sum(s for s, _ in results[w]) for w in widths)
+    print(f"add wall, {widths[1]} / {widths[0]} threads: {b / a:.3f}")
 
 
 if __name__ == "__main__":

@@ -88,9 +88,10 @@ def new_run_id() -> str:
     return f"{datetime.now():%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
 
 
-# Threads of the training stage: cache hits are API round trips, so many run side by side; the
-# trainings themselves are bounded by the cores inside the tasks (tasks.policy.TRAINING_SLOTS).
-TRAINING_STAGE_THREADS = 16
+def training_stage_threads() -> int:
+    """Threads of the training stage ($PI2VEC_TRAINING_THREADS, default: the cores). More threads look
+    up cache hits side by side; the trainings stay bounded by the cores (tasks.policy.TRAINING_SLOTS)."""
+    return int(os.environ.get("PI2VEC_TRAINING_THREADS") or os.cpu_count() or 2)
 
 
 def training_task_runner(dask_address: str | None = None, dask_workers: int | None = None):
@@ -103,7 +104,7 @@ def training_task_runner(dask_address: str | None = None, dask_workers: int | No
         if dask_address:
             return DaskTaskRunner(address=dask_address)
         return DaskTaskRunner(cluster_kwargs={"n_workers": dask_workers, "threads_per_worker": 1, "processes": True})
-    return ThreadPoolTaskRunner(max_workers=TRAINING_STAGE_THREADS)
+    return ThreadPoolTaskRunner(max_workers=training_stage_threads())
 
 
 @flow(name="domain", validate_parameters=False)
