@@ -53,11 +53,13 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.2):
     raise SystemExit(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
-def triggered_runs() -> list:
+def triggered_runs(url: str) -> list:
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
+    from prefect.settings import PREFECT_API_URL, temporary_settings
 
-    with get_client(sync_client=True) as client:
+    # Prefect read its settings when study_common imported the pipeline: name the server here.
+    with temporary_settings(updates={PREFECT_API_URL: url}), get_client(sync_client=True) as client:
         deployments = client.read_deployments(
             deployment_filter=DeploymentFilter(name=DeploymentFilterName(any_=["on-checkpoint"])))
         if not deployments:
@@ -95,8 +97,8 @@ def main() -> None:
         landing.mkdir()
         port = free_port()
         server = start_server(home, port=port)
-        env = {**os.environ, "PREFECT_API_URL": api_url(port=port), "PREFECT_HOME": str(home)}
-        os.environ.update(PREFECT_API_URL=env["PREFECT_API_URL"], PREFECT_HOME=str(home))
+        url = api_url(port=port)
+        env = {**os.environ, "PREFECT_API_URL": url, "PREFECT_HOME": str(home)}
         common = ["--config", str(args.config), "--store", str(store), "--reports", str(work / "reports")]
         processes = []
         try:
@@ -119,11 +121,11 @@ def main() -> None:
             for i in range(args.landings):
                 name = f"landed-{i}"
                 partial = save_random_policy(landing / f"{name}.pt.part", seed=9000 + i)
-                known = {r.id for r in triggered_runs()}
+                known = {r.id for r in triggered_runs(url)}
                 landed = time.time()
                 os.rename(partial, landing / f"{name}.pt")
                 ranked = wait_for(lambda: ranked_at(store, name), 600, f"the ranking of {name}")
-                run = wait_for(lambda: [r for r in triggered_runs() if r.id not in known and r.end_time], 120,
+                run = wait_for(lambda: [r for r in triggered_runs(url) if r.id not in known and r.end_time], 120,
                                "the flow run's end")[0]
                 emitted = watch_log.first(f"{name}.pt")
                 created, started, ended = (t.timestamp() for t in (run.created, run.start_time, run.end_time))

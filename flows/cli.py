@@ -84,6 +84,7 @@ def metaworld(
     task: str = typer.Option("assembly-v3", help="Metaworld v3 task"),
     episodes: int = typer.Option(4, min=1, help="demonstrations in the offline dataset"),
     horizon: int = typer.Option(100, min=1, max=500, help="transitions per demonstration"),
+    # envs.DEFAULT_CAMERAS, spelled out so that `--help` imports no Metaworld
     cameras: str = typer.Option("corner,corner2,topview", help="comma-separated camera names"),
     resolution: int = typer.Option(224, min=8),
     noise: float = typer.Option(0.1, min=0.0, help="action noise of the demonstrations"),

@@ -58,3 +58,13 @@ def test_evaluate_bad_archive_names_the_problem(tmp_path):
     np.savez(path, values=np.arange(2.0), reps=np.zeros((2, 3)))
     few = runner.invoke(app, ["evaluate", str(path)])
     assert few.exit_code != 0 and "cannot be split into 3 folds" in flat(few.output)
+
+
+def test_the_metaworld_command_defaults_to_the_domain_cameras():
+    import inspect
+
+    from flows import cli
+    from pi2vec_core.envs import DEFAULT_CAMERAS
+
+    option = inspect.signature(cli.metaworld).parameters["cameras"].default
+    assert option.default == ",".join(DEFAULT_CAMERAS)
