@@ -90,7 +90,7 @@ def new_run_id() -> str:
 
 def training_stage_threads() -> int:
     """Threads of the training stage ($PI2VEC_TRAINING_THREADS, default: the cores). More threads look
-    up cache hits side by side; the trainings stay bounded by the cores (tasks.policy.TRAINING_SLOTS)."""
+    up cache hits side by side; the trainings stay bounded by the cores (tasks.policy.training_slot)."""
     return int(os.environ.get("PI2VEC_TRAINING_THREADS") or os.cpu_count() or 2)
 
 

@@ -15,10 +15,15 @@ import functools
 import hashlib
 import importlib.util
 import inspect
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 PROJECT_PACKAGES = ("pi2vec_core", "storage", "tasks")
+# CPython 3.11's ast.parse is not thread-safe ("SystemError: AST constructor recursion depth
+# mismatch" when two task threads compute their keys at once, and Prefect then silently runs the
+# task without caching it): one digest at a time per process.
+_DIGEST_LOCK = threading.RLock()
 
 
 @functools.cache
@@ -146,7 +151,8 @@ def _parents(module: str) -> set[str]:
 def code_modules(fn: Callable) -> list[str]:
     """The project modules whose source ``fn``'s result may depend on (its closure)."""
     fn = inspect.unwrap(getattr(fn, "fn", fn))
-    return list(_function_closure(fn.__module__, fn.__qualname__)[1])
+    with _DIGEST_LOCK:
+        return list(_function_closure(fn.__module__, fn.__qualname__)[1])
 
 
 @functools.cache
@@ -157,12 +163,13 @@ def _module_digest(module: str) -> str:
 def code_digest(fn: Callable) -> str:
     """sha256 over ``fn``'s own definitions and the syntax trees of every module in its closure."""
     fn = inspect.unwrap(getattr(fn, "fn", fn))
-    definitions, modules = _function_closure(fn.__module__, fn.__qualname__)
     digest = hashlib.sha256()
-    for text in definitions:
-        digest.update(text.encode())
-    for module in modules:
-        digest.update(f"\0{module}\0{_module_digest(module)}".encode())
+    with _DIGEST_LOCK:
+        definitions, modules = _function_closure(fn.__module__, fn.__qualname__)
+        for text in definitions:
+            digest.update(text.encode())
+        for module in modules:
+            digest.update(f"\0{module}\0{_module_digest(module)}".encode())
     return digest.hexdigest()
 
 

@@ -22,9 +22,14 @@ from storage.datasets import read_manifest, read_steps
 from storage.files import atomic_file, sha256_json
 
 
-# The training stage runs many threads, so that cache hits are looked up side by side instead of
-# queueing behind trainings; at most one training per core computes at a time in this process.
-TRAINING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
+_TRAINING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
+
+
+def training_slot() -> threading.BoundedSemaphore:
+    """At most one ψ/FQE training per core computes at a time in this process, however many threads
+    the training stage runs ($PI2VEC_TRAINING_THREADS). A function, not a global of the tasks:
+    Dask pickles a task's globals, and a semaphore does not pickle."""
+    return _TRAINING_SLOTS
 
 
 @task(name="act")
@@ -54,7 +59,7 @@ def train_psi(
     """Train ψ_π for one (policy, encoder, variant) and return Ψ_π over D_can."""
     config = SFConfig.from_dict(successor)
     steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
-    with TRAINING_SLOTS:  # the body runs only on a cache miss
+    with training_slot():  # the body runs only on a cache miss
         phi = read_matrix(features["path"], "phi")
         result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
                                  variant, config, canonical_rows)
@@ -75,7 +80,7 @@ def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, a
     observations = steps["observation"]
     statistics = StateStatistics.from_observations(observations)
     inputs = (observations - statistics.mean) / statistics.std
-    with TRAINING_SLOTS:
+    with training_slot():
         value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
                                  read_matrix(actions["path"], "action"), config, canonical_rows)
     return {"value": value}

@@ -101,6 +101,8 @@ def cli_run(project: Path, store: Path, env: dict) -> dict[str, dict[str, int]]:
         cwd=project, env={**env, "PYTHONPATH": str(project)}, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
     assert "tasks run:" in done.stdout
+    # Prefect runs a task uncached, and only logs it, when its key cannot be computed.
+    assert "Error encountered when computing cache key" not in done.stdout + done.stderr
     (states,), = Catalog(store).query("select task_states from runs where status = 'completed' "
                                       "order by finished_at desc limit 1")
     return {task: counts for task, counts in json.loads(states).items()}
