@@ -76,6 +76,30 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
 
 
 @contextlib.contextmanager
+def _one_start_at_a_time(home: Path, timeout: float):
+    """Hold a file lock in ``home`` while a server starts: two servers that create (migrate) a new
+    database at once crash ("No such constraint"), as two concurrent first runs would."""
+    import fcntl
+
+    home.mkdir(parents=True, exist_ok=True)
+    with open(home / ".pi2vec-server-start.lock", "w") as handle:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"another process has been starting a Prefect server in {home} "
+                                       f"for over {timeout:.0f} s") from None
+                time.sleep(0.2)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
 def prefect_api(timeout: float | None = None, on_start=None):
     """Yield the Prefect API URL that flow runs of this process report to.
 
@@ -94,10 +118,12 @@ def prefect_api(timeout: float | None = None, on_start=None):
         return
     if on_start is not None:
         on_start()
-    home, port = Path(PREFECT_HOME.value()), free_port()
+    home, timeout = Path(PREFECT_HOME.value()), timeout or TEMPORARY_SERVER_TIMEOUT
     try:
-        process = start_server(home, port=port, log=home / "pi2vec-temporary-server.log",
-                               timeout=timeout or TEMPORARY_SERVER_TIMEOUT, ui=False)
+        with _one_start_at_a_time(home, timeout):
+            port = free_port()
+            process = start_server(home, port=port, log=home / "pi2vec-temporary-server.log", timeout=timeout,
+                                   ui=False)
     except RuntimeError as error:
         raise TemporaryServerError(
             f"could not start a temporary Prefect server for this run: {error}\n"
