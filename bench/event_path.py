@@ -23,7 +23,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from deploy.server import api_url, free_port, start_server, stop  # noqa: E402
+from deploy.server import api_url, free_port, start_server, stop, wait_for  # noqa: E402
 from study_common import save_random_policy  # noqa: E402
 
 
@@ -41,16 +41,6 @@ class TimestampedLines:
 
     def first(self, text: str) -> float | None:
         return next((t for t, line in self.lines if text in line), None)
-
-
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.2):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise SystemExit(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 def triggered_runs(url: str) -> list:
@@ -115,7 +105,7 @@ def main() -> None:
                                         stderr=subprocess.STDOUT, text=True, start_new_session=True)
             processes = [serving, watching]
             serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
-            wait_for(lambda: watch_log.first("watching"), 120, "the watcher")
+            wait_for(lambda: watch_log.first("watching"), 120, "the watcher", interval=0.2)
             wait_for(lambda: serve_log.first("Your deployments are being served"), 180, "the served deployments")
             rows = []
             for i in range(args.landings):
@@ -124,7 +114,7 @@ def main() -> None:
                 known = {r.id for r in triggered_runs(url)}
                 landed = time.time()
                 os.rename(partial, landing / f"{name}.pt")
-                ranked = wait_for(lambda: ranked_at(store, name), 600, f"the ranking of {name}")
+                ranked = wait_for(lambda: ranked_at(store, name), 600, f"the ranking of {name}", interval=0.2)
                 run = wait_for(lambda: [r for r in triggered_runs(url) if r.id not in known and r.end_time], 120,
                                "the flow run's end")[0]
                 emitted = watch_log.first(f"{name}.pt")

@@ -32,6 +32,18 @@ def free_port(host: str = HOST) -> int:
         return s.getsockname()[1]
 
 
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.5):
+    """Call ``predicate`` every ``interval`` s until it returns something truthy; return that.
+    Raises TimeoutError naming ``what`` after ``timeout`` s (for scripts and tests that watch a server)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
 def api_url(host: str = HOST, port: int = PORT) -> str:
     return f"http://{host}:{port}/api"
 

@@ -62,7 +62,7 @@ def _imported_names(module: str, tree: ast.AST) -> dict[str, str]:
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
-                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
+                base = importlib.util.resolve_name("." * node.level + base, package)
             for alias in node.names:
                 submodule = f"{base}.{alias.name}"
                 source = submodule if project_module_file(submodule) else base
@@ -77,9 +77,7 @@ def module_imports(module: str) -> frozenset[str]:
     path = project_module_file(module)
     if path is None:
         return frozenset()
-    out = set(_imported_names(module, _parsed(path)).values())
-    parts = module.split(".")
-    out.update(".".join(parts[:i]) for i in range(1, len(parts)))  # importing a.b runs a/__init__.py
+    out = set(_imported_names(module, _parsed(path)).values()) | _parents(module)  # a.b runs a/__init__.py
     out.discard(module)
     return frozenset(out)
 
@@ -163,18 +161,16 @@ def _module_digest(module: str) -> str:
 def code_digest(fn: Callable) -> str:
     """sha256 over ``fn``'s own definitions and the syntax trees of every module in its closure."""
     fn = inspect.unwrap(getattr(fn, "fn", fn))
-    digest = hashlib.sha256()
     with _DIGEST_LOCK:
-        definitions, modules = _function_closure(fn.__module__, fn.__qualname__)
-        for text in definitions:
-            digest.update(text.encode())
-        for module in modules:
-            digest.update(f"\0{module}\0{_module_digest(module)}".encode())
+        return _closure_digest(fn.__module__, fn.__qualname__)
+
+
+@functools.cache
+def _closure_digest(module: str, qualname: str) -> str:
+    definitions, modules = _function_closure(module, qualname)
+    digest = hashlib.sha256()
+    for text in definitions:
+        digest.update(text.encode())
+    for name in modules:
+        digest.update(f"\0{name}\0{_module_digest(name)}".encode())
     return digest.hexdigest()
-
-
-def clear_caches() -> None:
-    """Forget parsed sources (tests that edit files in one process)."""
-    for cached in (project_module_file, _parsed, module_imports, _function_closure, _module_digest):
-        cached.cache_clear()
-    importlib.invalidate_caches()

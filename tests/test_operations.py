@@ -17,7 +17,7 @@ from prefect.events.worker import EventsWorker
 from prefect.logging.handlers import APILogWorker
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
-from deploy.server import api_url, free_port, start_server, stop
+from deploy.server import api_url, free_port, start_server, stop, wait_for
 from flows.pipeline import pipeline
 from conftest import save_checkpoint
 from storage.catalog import Catalog
@@ -55,16 +55,6 @@ def flow_runs(deployment_name: str) -> list:
         if not deployments:
             return []
         return client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployments[0].id]}))
-
-
-def wait_for(predicate, timeout: float, what: str, interval: float = 2.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
