@@ -186,7 +186,13 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
     typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
     for row in results_table(evaluation):
         typer.echo("| " + " | ".join(row) + " |")
+    calibrated = evaluation.get("calibration")
+    if calibrated:
+        typer.echo(f"\nGP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
+                   f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out returns")
     print_ranking(evaluation["ranking"])
+    if evaluation.get("recommendation"):
+        print_recommendation(evaluation["setting"], evaluation["recommendation"])
     for name, error in result["failures"].items():
         typer.secho(f"failed: {name}: {error}", fg=typer.colors.RED, err=True)
     ran = {name: counts.get("Completed", 0) for name, counts in result["task_states"].items()}
@@ -202,9 +208,24 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
 def print_ranking(ranking: list[dict]) -> None:
     if not ranking:
         return
-    typer.echo("\npredicted ranking of unmeasured checkpoints (best first):")
+    level = ranking[0].get("level", 0.9)
+    typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first; GP mean and {level:.0%} interval; "
+               "nearest measured policies):")
     for i, entry in enumerate(ranking, 1):
-        typer.echo(f"  {i:2d}. {entry['name']:<40} {entry['predicted_return']:10.1f}   [{entry['representation']}]")
+        line = f"  {i:2d}. {entry['name']:<36} {entry['predicted_return']:9.1f}   [{entry['representation']}]"
+        if entry.get("gp_mean") is not None:
+            line += f"   GP {entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
+        typer.echo(line)
+        if entry.get("warning"):
+            typer.secho(f"      ! {entry['warning']}", fg=typer.colors.YELLOW)
+        if entry.get("neighbours"):
+            typer.echo("      near: " + ", ".join(f"{n['name']} ({n['measured_return']:.1f})" for n in entry["neighbours"]))
+
+
+def print_recommendation(task: str, rows: list[dict]) -> None:
+    from tasks.ranking import recommendation_markdown
+
+    typer.echo("\n" + recommendation_markdown(task, rows))
 
 
 @app.command()
@@ -265,16 +286,109 @@ def latest_run_or_exit(catalog) -> str:
     return run_id
 
 
+def current_state_or_exit(store: Path | None):
+    """The latest run's setting with the measurements on record now; exit 1 with a message if none."""
+    from tasks.ranking import load_state
+
+    catalog = existing_catalog_or_exit(store)
+    try:
+        return catalog, load_state(catalog, latest_run_or_exit(catalog))
+    except ValueError as error:
+        typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+
+
 @app.command()
 def rank(store: Path = StoreOption):
-    """Predicted returns of the unmeasured checkpoints, best first (from the latest run)."""
-    catalog = existing_catalog_or_exit(store)
-    run_id = latest_run_or_exit(catalog)
-    rows = catalog.ranking(run_id)
-    if not rows:
-        typer.echo(f"run {run_id}: no unmeasured checkpoints; add some with `pi2vec add CHECKPOINT`")
+    """Predicted returns of the unmeasured checkpoints, best first, with GP intervals and nearest measured policies.
+
+    Uses the measurements on record now (`pi2vec measure` included) and the latest run's Ψ.
+    """
+    from tasks.ranking import current_ranking
+
+    _, state = current_state_or_exit(store)
+    try:
+        ranking = current_ranking(state)
+    except ValueError as error:
+        typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1) from None
+    if not ranking:
+        typer.echo(f"{state.task}: no unmeasured checkpoints; add some with `pi2vec add CHECKPOINT`")
         return
-    print_ranking([{"name": n, "predicted_return": v, "representation": r} for n, _, r, v in rows])
+    print_ranking(ranking)
+
+
+BudgetOption = typer.Option(None, "--budget", "-k", min=1, help="evaluations to recommend (default: [selection] budget)")
+RuleOption = typer.Option(None, "--rule", help="acquisition rule: ucb or ei (default: [selection] rule)")
+PriorOption = typer.Option(None, "--prior", help="GP prior mean: none or fqe (default: [selection] prior)")
+
+
+def recommend_and_record(catalog, state, budget: int | None, rule: str | None, prior: str | None) -> list[dict]:
+    """The next evaluations for ``state``, written as the newest DuckDB recommendation."""
+    import dataclasses
+
+    from tasks.ranking import current_recommendation
+
+    overrides = {k: v for k, v in (("budget", budget), ("rule", rule), ("prior", prior)) if v is not None}
+    try:
+        selection = dataclasses.replace(state.selection, **overrides)
+        rows = current_recommendation(state, selection)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from None
+    catalog.write_recommendation(state.run_id, state.task, rows)
+    return rows
+
+
+@app.command(name="next")
+def next_evaluations(store: Path = StoreOption, budget: int = BudgetOption, rule: str = RuleOption,
+                     prior: str = PriorOption):
+    """Which checkpoints to evaluate on the robot next (GP over Ψ; recorded in DuckDB recommendations)."""
+    catalog, state = current_state_or_exit(store)
+    print_recommendation(state.task, recommend_and_record(catalog, state, budget, rule, prior))
+
+
+@app.command()
+def measure(
+    checkpoint: str = typer.Argument(..., help="checkpoint path, or a policy name of the latest run"),
+    returns: list[float] = typer.Argument(..., help="episode returns measured on the robot"),
+    store: Path = StoreOption, budget: int = BudgetOption, rule: str = RuleOption, prior: str = PriorOption,
+):
+    """Record episode returns of one checkpoint, then re-rank and recommend (no ψ is retrained)."""
+    import math
+
+    catalog, state = current_state_or_exit(store)
+    bad = [r for r in returns if not math.isfinite(r)]
+    if bad:
+        raise typer.BadParameter(f"returns must be finite numbers, got {bad}", param_hint="RETURNS")
+    policy_id = resolve_policy(checkpoint, state)
+    mean, episodes = catalog.record_episodes(policy_id, state.task, returns)
+    typer.echo(f"{checkpoint}: recorded {len(returns)} episode(s); measured return now {mean:.1f} over {episodes}")
+    _, state = current_state_or_exit(store)
+    from tasks.ranking import current_ranking
+
+    try:
+        print_ranking(current_ranking(state))
+    except ValueError as error:  # fewer than two measured policies: nothing to regress on yet
+        typer.echo(f"not ranked yet: {error}")
+    print_recommendation(state.task, recommend_and_record(catalog, state, budget, rule, prior))
+
+
+def resolve_policy(checkpoint: str, state) -> str:
+    """The policy id of a checkpoint path (by content) or of a policy name in the latest run."""
+    by_name = {p["name"]: p["policy_id"] for p in state.policies}
+    path = Path(checkpoint)
+    if path.is_file():
+        from pi2vec_core.policies import policy_identity
+
+        policy_id = policy_identity(str(path))
+        if policy_id in by_name.values():
+            return policy_id
+        raise typer.BadParameter(f"{checkpoint} is not a policy of the latest run in {state.task}: "
+                                 "register it with `pi2vec add` first", param_hint="CHECKPOINT")
+    if checkpoint in by_name:
+        return by_name[checkpoint]
+    raise typer.BadParameter(f"{checkpoint!r} is neither a checkpoint file nor a policy of the latest run "
+                             f"(known: {', '.join(sorted(by_name)[:8])}...)", param_hint="CHECKPOINT")
 
 
 @app.command()

@@ -5,7 +5,7 @@
     features    encode each view with each encoder, sum views and reduce
     training    ψ per (policy, encoder, variant) and FQE per policy, fanned out
     catalog     Ψ, Actions and FQE into DuckDB
-    evaluation  cross-validated metrics, ranking of unmeasured checkpoints
+    evaluation  cross-validated metrics, ranking of unmeasured checkpoints with intervals, what to evaluate next
     report      report files and Prefect artifacts
 
 Each stage's wall time is returned (``stage_seconds``) and kept in DuckDB ``runs``.
@@ -33,7 +33,7 @@ from storage.files import ensure_store, sha256_json, store_lock
 from storage.zoo import read_sidecar
 from tasks.common import in_store
 from tasks.data import build_zoo, collect_dataset, measure_return, verify
-from tasks.evaluate import evaluate
+from tasks.evaluate import evaluate, recommend
 from tasks.features import STATE_VIEW, encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.report import report
@@ -174,12 +174,13 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
         if error is not None:
             failures[policy["name"]] = str(error)
             continue
-        policy["measured_return"] = measurement["mean_return"] if measurement else None
         ready.append(policy)
     recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, env_task=config.zoo.task,
                                                         outcomes=outcomes)})["record"]
     if isinstance(recorded, Exception):
         raise recorded
+    for policy in ready:  # the catalog's value: episodes recorded with `pi2vec measure` count too
+        policy["measured_return"] = recorded.get(policy["policy_id"])
     return ready, {p["policy_id"]: acted[p["policy_id"]] for p in ready}, failures, ledger.summary()
 
 
@@ -273,11 +274,14 @@ def evaluation_stage(store: str, run_id: str, config: PipelineConfig, dataset: d
     evaluation_future = submit_uncached(evaluate, store=store, run_id=run_id, setting=config.zoo.task, dataset=dataset,
                                         catalog_key=config.evaluation.catalog_key(dataset["key"]),
                                         policies=summary, features=labels, evaluation=vars(config.evaluation),
-                                        gamma=config.successor.gamma)
+                                        gamma=config.successor.gamma, selection=config.selection.to_dict())
     result = ledger.settle({"evaluation": evaluation_future})["evaluation"]
     if isinstance(result, Exception):
         raise result
-    return result, ledger.summary()
+    recommendation = ledger.settle({"recommend": submit_uncached(recommend, store=store, run_id=run_id)})["recommend"]
+    if isinstance(recommendation, Exception):
+        raise recommendation
+    return {**result, "recommendation": recommendation}, ledger.summary()
 
 
 @flow(name="report", validate_parameters=False)

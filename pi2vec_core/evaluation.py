@@ -220,7 +220,8 @@ def cv_splits(num_policies: int, folds: int, repeats: int, seed: int) -> list[tu
     return splits
 
 
-def _collect(values, splits, folds, predict_fold, chosen=()) -> CVResult:
+def collect_folds(values, splits, folds, predict_fold, chosen=()) -> CVResult:
+    """Metrics of ``predict_fold(train, test) -> [len(test)]`` on each split, as a CVResult."""
     value_range = _value_range(values)
     repeats = len(splits) // folds
     predictions = np.full((repeats, len(values)), np.nan)
@@ -261,7 +262,7 @@ def cross_validate(
     def predict_fold(train, test):
         return fit_regressor(representations[train], values[train], regression).predict(representations[test])
 
-    return _collect(values, splits, folds, predict_fold)
+    return collect_folds(values, splits, folds, predict_fold)
 
 
 def score_predictions(
@@ -274,7 +275,7 @@ def score_predictions(
     """
     _check_pair(values, predictions)
     splits = cv_splits(len(values), folds, repeats, seed)
-    return _collect(values, splits, folds, lambda train, test: predictions[test])
+    return collect_folds(values, splits, folds, lambda train, test: predictions[test])
 
 
 def select_representation(
@@ -343,7 +344,7 @@ def best_phi_cross_validate(
         rep = representations[name]
         return fit_regressor(rep[train], values[train], regression).predict(rep[test])
 
-    result = _collect(values, splits, folds, predict_fold)
+    result = collect_folds(values, splits, folds, predict_fold)
     return dataclasses.replace(result, chosen=tuple(chosen))
 
 

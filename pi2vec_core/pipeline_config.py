@@ -7,6 +7,7 @@
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper") and SFConfig overrides
     [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, fqe, offline
+    [selection]   budget, rule, beta, prior, level, neighbours (intervals and `pi2vec next`)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from pi2vec_core.collection import DatasetConfig
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
+from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.successor import SFConfig
 from pi2vec_core.zoo import BCRun, ZooConfig
 
@@ -105,6 +107,7 @@ class PipelineConfig:
     successor: SFConfig
     evaluation: EvaluationConfig
     checkpoints: tuple[str, ...] = field(default=())
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
 
     def __post_init__(self) -> None:
         if not self.encoders:
@@ -173,7 +176,8 @@ def _coerce(hint, value, where: str):
     return float(value) if hint is float else value
 
 
-SECTIONS = ("dataset", "zoo", "ground_truth", "encoders", "features", "successor", "evaluation", "checkpoints")
+SECTIONS = ("dataset", "zoo", "ground_truth", "encoders", "features", "successor", "evaluation", "checkpoints",
+            "selection")
 
 
 def parse_config(values: dict) -> PipelineConfig:
@@ -211,6 +215,7 @@ def parse_config(values: dict) -> PipelineConfig:
         successor=overrides,
         evaluation=_build(EvaluationConfig, values.get("evaluation", {}), "evaluation"),
         checkpoints=tuple(checkpoints),
+        selection=_build(SelectionConfig, values.get("selection", {}), "selection"),
     )
 
 

@@ -46,6 +46,20 @@ create table if not exists runs (
 alter table runs add column if not exists task_states json;  -- task name -> {state: count}
 alter table runs add column if not exists task varchar;       -- the setting the run evaluated
 alter table runs add column if not exists stage_seconds json; -- stage -> wall seconds
+alter table runs add column if not exists ranking_inputs json; -- what `pi2vec rank/next/measure` re-rank from
+alter table policies add column if not exists episodes integer; -- episodes behind measured_return (null: a mean only)
+create table if not exists episodes (     -- one row per measured episode return
+    policy_id varchar, task varchar, source varchar,   -- rollout (the pipeline's ground truth) | measured
+    episode_return double, recorded_at timestamp
+);
+create table if not exists intervals (    -- GP mean and interval of each unmeasured policy of a run
+    run_id varchar, policy_id varchar, representation varchar, gp_mean double, gp_low double, gp_high double,
+    level double, warning varchar, neighbours json, primary key (run_id, policy_id)
+);
+create table if not exists recommendations (  -- which policies to evaluate next, newest batch last
+    created_at timestamp, run_id varchar, task varchar, position integer, policy_id varchar, name varchar,
+    gp_mean double, gp_std double, score double, rule varchar
+);
 create table if not exists predictions (
     run_id varchar, policy_id varchar, representation varchar, predicted_value double,
     measured boolean, primary key (run_id, policy_id, representation)
@@ -64,11 +78,21 @@ drop table policies;
 create table policies (
     policy_id varchar, name varchar, reference varchar, kind varchar, task varchar,
     added_at timestamp, measured_return double, return_stderr double, success_rate double,
-    status varchar, error varchar, primary key (policy_id, task)
+    status varchar, error varchar, episodes integer, primary key (policy_id, task)
 );
 insert into policies select * from policies_by_task;
 drop table policies_by_task;
 """
+
+
+def _summarise_episodes(con, policy_id: str, task: str) -> None:
+    """A policy with episodes on record: measured return = their mean, stderr and count from them."""
+    n, mean, std = con.execute("select count(*), avg(episode_return), stddev_samp(episode_return) from episodes "
+                               "where policy_id = ? and task = ?", [policy_id, task]).fetchone()
+    if n:
+        stderr = None if std is None else std / n**0.5
+        con.execute("update policies set measured_return = ?, return_stderr = ?, episodes = ? "
+                    "where policy_id = ? and task = ?", [mean, stderr, n, policy_id, task])
 
 
 class MissingCatalogError(FileNotFoundError):
@@ -153,10 +177,12 @@ class Catalog:
             for policy_id, name, reference, kind, task, status, error in rows:
                 key = [policy_id, task]
                 kept = con.execute(
-                    "select added_at, measured_return, return_stderr, success_rate from policies "
-                    "where policy_id = ? and task = ?", key).fetchone() or (now(), None, None, None)
+                    "select added_at, measured_return, return_stderr, success_rate, episodes from policies "
+                    "where policy_id = ? and task = ?", key).fetchone() or (now(), None, None, None, None)
                 con.execute("delete from policies where policy_id = ? and task = ?", key)
-                con.execute("insert into policies values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                con.execute("insert into policies (policy_id, name, reference, kind, task, added_at, measured_return, "
+                            "return_stderr, success_rate, episodes, status, error) "
+                            "values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [policy_id, name, reference, kind, task, *kept, status, error])
 
     def set_measured_return(self, policy_id: str, task: str, mean: float, stderr: float | None,
@@ -166,17 +192,54 @@ class Catalog:
     def mark_failed(self, policy_id: str, task: str, error: str) -> None:
         self.record_outcomes(task, [(policy_id, None, error)])
 
-    def record_outcomes(self, task: str, outcomes: Sequence[tuple]) -> None:
-        """(policy_id, (mean, stderr, success_rate) or None, error or None) per policy, in one
-        transaction: an error marks the policy failed, else a measurement is stored."""
+    def record_outcomes(self, task: str, outcomes: Sequence[tuple]) -> dict[str, float | None]:
+        """(policy_id, (mean, stderr, success_rate) or None, error or None[, rollout episode returns])
+        per policy, in one transaction: an error marks the policy failed, else a measurement is
+        stored. Rollout episodes replace the policy's earlier rollout episodes; a policy with
+        episodes on record gets the mean of all of them (rollouts and `pi2vec measure`d ones).
+
+        Returns policy_id -> measured return now on record (None: unmeasured)."""
+        out = {}
         with self.transaction() as con:
-            for policy_id, measurement, error in outcomes:
+            for policy_id, measurement, error, *episodes in outcomes:
+                key = [policy_id, task]
                 if error is not None:
                     con.execute("update policies set status = 'failed', error = ? where policy_id = ? and task = ?",
-                                [error, policy_id, task])
+                                [error, *key])
                 elif measurement is not None:
                     con.execute("update policies set measured_return = ?, return_stderr = ?, success_rate = ? "
-                                "where policy_id = ? and task = ?", [*measurement, policy_id, task])
+                                "where policy_id = ? and task = ?", [*measurement, *key])
+                if episodes and episodes[0] is not None:
+                    con.execute("delete from episodes where policy_id = ? and task = ? and source = 'rollout'", key)
+                    con.executemany("insert into episodes values (?, ?, 'rollout', ?, ?)",
+                                    [(*key, float(r), now()) for r in episodes[0]])
+                _summarise_episodes(con, *key)
+                row = con.execute("select measured_return from policies where policy_id = ? and task = ?", key).fetchone()
+                out[policy_id] = row[0] if row else None
+        return out
+
+    def record_episodes(self, policy_id: str, task: str, returns: Sequence[float]) -> tuple[float, int]:
+        """Append measured episode returns of one policy; returns (its measured return now, episodes)."""
+        with self.transaction() as con:
+            known = con.execute("select count(*) from policies where policy_id = ? and task = ?", [policy_id, task]).fetchone()
+            if not known[0]:
+                raise KeyError(f"policy {policy_id[:12]} is not in the catalog for task {task!r}")
+            con.executemany("insert into episodes values (?, ?, 'measured', ?, ?)",
+                            [(policy_id, task, float(r), now()) for r in returns])
+            _summarise_episodes(con, policy_id, task)
+            return tuple(con.execute("select measured_return, episodes from policies where policy_id = ? and task = ?",
+                                     [policy_id, task]).fetchone())
+
+    def episode_returns(self, task: str, policy_ids: Sequence[str]) -> dict[str, list[float]]:
+        """policy_id -> every episode return on record (rollouts and measured), oldest first."""
+        if not policy_ids:
+            return {}
+        rows = self.query(f"select policy_id, episode_return from episodes where task = ? and policy_id in "
+                          f"({','.join('?' * len(policy_ids))}) order by recorded_at", [task, *policy_ids])
+        out: dict[str, list[float]] = {}
+        for policy_id, value in rows:
+            out.setdefault(policy_id, []).append(value)
+        return out
 
     def policies(self, policy_ids: Sequence[str] | None = None) -> list[dict]:
         sql = "select * from policies"
@@ -288,6 +351,35 @@ class Catalog:
                 con.executemany("insert into predictions values (?, ?, ?, ?, ?)", [(run_id, *p) for p in predictions])
             if metrics:
                 con.executemany("insert into metrics values (?, ?, ?, ?, ?, ?, ?, ?)", [(run_id, *m) for m in metrics])
+
+    def set_ranking_inputs(self, run_id: str, inputs: dict) -> None:
+        with self.transaction() as con:
+            con.execute("update runs set ranking_inputs = ? where run_id = ?", [json.dumps(inputs), run_id])
+
+    def write_intervals(self, run_id: str, entries: Sequence[dict]) -> None:
+        """The GP mean, interval, warning and nearest measured policies of each ranked policy of a run."""
+        with self.transaction() as con:
+            con.execute("delete from intervals where run_id = ?", [run_id])
+            if not entries:
+                return
+            con.executemany("insert into intervals values (?, ?, ?, ?, ?, ?, ?, ?, ?)", [
+                (run_id, e["policy_id"], e["representation"], e["gp_mean"], e["gp_low"], e["gp_high"], e["level"],
+                 e["warning"], json.dumps(e["neighbours"])) for e in entries])
+
+    def write_recommendation(self, run_id: str, task: str, rows: Sequence[dict]) -> None:
+        """A new batch of evaluations to run next (the newest batch is the current one)."""
+        created = now()
+        if not rows:
+            return
+        with self.transaction() as con:
+            con.executemany("insert into recommendations values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [
+                (created, run_id, task, r["position"], r["policy_id"], r["name"], r["gp_mean"], r["gp_std"],
+                 r["score"], r["rule"]) for r in rows])
+
+    def latest_recommendation(self) -> list[tuple]:
+        """(position, name, gp_mean, gp_std, score, rule, created_at) of the newest batch."""
+        return self.query("select position, name, gp_mean, gp_std, score, rule, created_at from recommendations "
+                          "where created_at = (select max(created_at) from recommendations) order by position")
 
     def latest_run(self) -> str | None:
         rows = self.query("select run_id from runs where status = 'completed' order by finished_at desc limit 1")

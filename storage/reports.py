@@ -27,18 +27,38 @@ def results_table(evaluation: dict) -> list[list[str]]:
     return [[row["representation"], *(cell(row[key]) for key, _ in HEADERS)] for row in evaluation["rows"]]
 
 
+def interval_cell(entry: dict) -> str:
+    if entry.get("gp_mean") is None:
+        return ""
+    return f"{entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
+
+
+def neighbours_cell(entry: dict) -> str:
+    return ", ".join(f"{n['name']} ({n['measured_return']:.1f})" for n in entry.get("neighbours") or [])
+
+
 def markdown(run_id: str, evaluation: dict) -> str:
     lines = [f"# pi2vec run {run_id}", "", f"Setting: **{evaluation['setting']}**, "
              f"{len(evaluation['values'])} measured policies; mean ± 95% interval over cross-validation folds.", "",
              "| representation | " + " | ".join(h for _, h in HEADERS) + " |", "|---|---|---|---|"]
     lines += ["| " + " | ".join(row) + " |" for row in results_table(evaluation)]
+    calibrated = evaluation.get("calibration")
+    if calibrated:
+        lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
+                      f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out measured returns "
+                      f"(mean width {calibrated['mean_width']:.1f})."]
     lines += ["", "![predicted vs true](scatter.png)", "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
     if evaluation["ranking"]:
-        lines += ["| rank | checkpoint | predicted return | representation |", "|---|---|---|---|"]
-        lines += [f"| {i} | {r['name']} | {r['predicted_return']:.1f} | {r['representation']} |"
-                  for i, r in enumerate(evaluation["ranking"], 1)]
+        lines += ["| rank | checkpoint | predicted return | GP mean [interval] | nearest measured | note | representation |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {i} | {r['name']} | {r['predicted_return']:.1f} | {interval_cell(r)} | {neighbours_cell(r)} | "
+                  f"{r.get('warning') or ''} | {r['representation']} |" for i, r in enumerate(evaluation["ranking"], 1)]
     else:
         lines.append("No unmeasured checkpoints: add some with `pi2vec add CHECKPOINT`.")
+    if evaluation.get("recommendation"):
+        lines += ["", "## Evaluate next", "", "| # | policy | episodes so far | GP mean | GP std |", "|---|---|---|---|---|"]
+        lines += [f"| {r['position']} | {r['name']} | {r['measured_episodes']} | {r['gp_mean']:.1f} | {r['gp_std']:.1f} |"
+                  for r in evaluation["recommendation"]]
     failures = evaluation.get("failures") or {}
     if failures:
         lines += ["", "## Failed", "", "| policy or encoder | error |", "|---|---|"]
@@ -51,8 +71,10 @@ def html_page(run_id: str, evaluation: dict) -> str:
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in results_table(evaluation))
     ranking = "".join(
         f"<tr><td>{i}</td><td>{html.escape(r['name'])}</td><td>{r['predicted_return']:.1f}</td>"
+        f"<td>{html.escape(interval_cell(r))}</td><td>{html.escape(neighbours_cell(r))}</td>"
+        f"<td>{html.escape(r.get('warning') or '')}</td>"
         f"<td>{html.escape(r['representation'])}</td></tr>" for i, r in enumerate(evaluation["ranking"], 1)
-    ) or "<tr><td colspan=4>no unmeasured checkpoints</td></tr>"
+    ) or "<tr><td colspan=7>no unmeasured checkpoints</td></tr>"
     failures = evaluation.get("failures") or {}
     failed = ("<h2>Failed</h2><table><tr><th>policy or encoder</th><th>error</th></tr>" + "".join(
         f"<tr><td>{html.escape(n)}</td><td>{html.escape(e)}</td></tr>" for n, e in sorted(failures.items()))
@@ -64,7 +86,8 @@ def html_page(run_id: str, evaluation: dict) -> str:
         f"<h1>pi2vec run {html.escape(run_id)}</h1><p>Setting: {html.escape(evaluation['setting'])}</p>"
         f"<table><tr>{head}</tr>{body}</table><img src='scatter.png'><img src='metrics.png'>"
         f"<h2>Predicted ranking of unmeasured checkpoints</h2><table><tr><th>rank</th><th>checkpoint</th>"
-        f"<th>predicted return</th><th>representation</th></tr>{ranking}</table>{failed}</body></html>"
+        f"<th>predicted return</th><th>GP mean [interval]</th><th>nearest measured</th><th>note</th>"
+        f"<th>representation</th></tr>{ranking}</table>{failed}</body></html>"
     )
 
 

@@ -8,6 +8,8 @@ hit survives across processes and runs.
 
 from __future__ import annotations
 
+import re
+
 from pathlib import Path
 
 from prefect import Task
@@ -34,3 +36,8 @@ def in_store(task: Task, store: str | Path) -> Task:
         result_storage=Path(store).resolve() / RESULTS_DIR,
         cache_policy=CONTENT_CACHE,
     )
+
+
+def artifact_key(setting: str, suffix: str) -> str:
+    """A Prefect artifact key (lowercase letters, digits, dashes) for one setting's artifact."""
+    return re.sub(r"[^a-z0-9-]+", "-", f"pi2vec-{setting}".lower()) + f"-{suffix}"

@@ -45,6 +45,7 @@ def build_zoo(store: str, zoo: dict) -> list[dict]:
 
 @task(name="measure-return")
 def measure_return(reference: str, policy_id: str, env_task: str, episodes: int, seed: int, max_episode_steps: int) -> dict:
-    """Ground truth: mean return, standard error and success rate over seeded online episodes."""
+    """Ground truth: mean return, standard error, success rate and each return of seeded online episodes."""
     result = rollout(load_policy(reference), env_task, episodes, seed, max_episode_steps)
-    return {"mean_return": result.mean_return, "stderr": result.stderr, "success_rate": result.success_rate}
+    return {"mean_return": result.mean_return, "stderr": result.stderr, "success_rate": result.success_rate,
+            "episode_returns": list(result.returns)}

@@ -4,34 +4,43 @@ from __future__ import annotations
 
 import numpy as np
 from prefect import task
+from prefect.artifacts import create_markdown_artifact
+from prefect.context import TaskRunContext
 
 from pi2vec_core.encoders import transition_features
-from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
+from pi2vec_core.evaluation import METRICS, RegressionConfig, fit_reward_weights, offline_values, select_representation
 from pi2vec_core.representation import transition_rows
-from pi2vec_core.study import StudyConfig, rank_new_policies, run_study
+from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
+from pi2vec_core.study import StudyConfig, run_study
+from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
-
-ACTIONS = "Actions"
-FQE = "FQE (OPE)"
-
-
-def psi_name(label: str) -> str:
-    encoder, variant = label.split("/")
-    return f"π2vec {'Δ' if variant == 'delta' else ''}{encoder}"
+from tasks.common import artifact_key
+from tasks.ranking import (
+    ACTIONS,
+    FQE,
+    current_recommendation,
+    load_state,
+    measurement_evidence,
+    psi_name,
+    ranking_entries,
+    ranking_inputs,
+    recommendation_markdown,
+)
 
 
 @task(name="evaluate")
 def evaluate(
     store: str, run_id: str, setting: str, dataset: dict, catalog_key: str, policies: list[dict],
-    features: dict[str, dict], evaluation: dict, gamma: float,
+    features: dict[str, dict], evaluation: dict, gamma: float, selection: dict | None = None,
 ) -> dict:
     """Metrics of every representation on the measured policies; predicted returns of the others.
 
     ``policies``: dicts with policy_id, name and measured_return (None = unmeasured).
     ``features``: "<encoder>/<variant>" -> the reduced φ file that Ψ was trained on.
     ``catalog_key``: which D_can's Ψ and baseline rows to read.
+    ``selection``: SelectionConfig fields (interval level, neighbours shown).
     """
     catalog = Catalog(store)
     ids = [p["policy_id"] for p in policies]
@@ -85,13 +94,48 @@ def evaluate(
             predictions.append((p["policy_id"], name, float(value), True))
         rows.append({"representation": name, **{m: vars(result.summary[m]) for m in METRICS},
                      "oof": [float(v) for v in result.predictions[0]], "chosen": list(result.chosen)})
+    selection_config = SelectionConfig(**(selection or {}))
+    counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
     ranking = []
     if unmeasured:
-        chosen, predicted = rank_new_policies(values, fitted, new, candidates, config)
-        for p, value in sorted(zip(unmeasured, predicted), key=lambda pair: -pair[1]):
-            predictions.append((p["policy_id"], chosen, float(value), False))
-            ranking.append({"name": p["name"], "policy_id": p["policy_id"], "predicted_return": float(value),
-                            "representation": chosen})
+        chosen, ranked = rank_with_intervals(values, counts, episode_variance, fitted, new, candidates, config,
+                                             selection_config)
+        ranking = ranking_entries(chosen, ranked, measured, unmeasured, values, selection_config.level)
+        predictions += [(r["policy_id"], chosen, r["predicted_return"], False) for r in ranking]
+    else:
+        chosen = select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
+                                       RegressionConfig(alpha=config.alpha))
+    calibrated = None
+    if len(measured) >= max(config.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
+        checked = calibration(fitted[chosen], Evidence(counts, values, episode_variance), config.folds, config.repeats,
+                              config.seed, GPConfig(level=selection_config.level, seed=config.seed))
+        gp_name = f"GP on {chosen}"
+        for metric in METRICS:
+            s = checked.cv.summary[metric]
+            metrics.append((gp_name, setting, metric, s.mean, s.low, s.high, s.folds))
+        metrics.append((gp_name, setting, "coverage", checked.coverage, None, None, checked.cv.predictions.size))
+        rows.append({"representation": gp_name, **{m: vars(checked.cv.summary[m]) for m in METRICS},
+                     "oof": [float(v) for v in checked.cv.predictions[0]], "chosen": []})
+        calibrated = {"representation": chosen, "coverage": checked.coverage, "level": checked.level,
+                      "predictions": int(checked.cv.predictions.size), "mean_width": checked.mean_width}
     catalog.write_results(run_id, predictions, metrics)
+    catalog.write_intervals(run_id, ranking)
+    catalog.set_ranking_inputs(run_id, ranking_inputs(catalog_key, [f"{e}/{v}" for e, v in labels],
+                                                      [p["policy_id"] for p in policies], config,
+                                                      selection_config.to_dict()))
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],
-            "ranking": ranking}
+            "ranking": ranking, "ranked_with": chosen, "calibration": calibrated}
+
+
+@task(name="recommend")
+def recommend(store: str, run_id: str) -> list[dict]:
+    """The next evaluations for the run's setting, into DuckDB ``recommendations`` and a Prefect artifact."""
+    catalog = Catalog(store)
+    state = load_state(catalog, run_id)
+    rows = current_recommendation(state)
+    catalog.write_recommendation(run_id, state.task, rows)
+    if TaskRunContext.get() is not None:  # not when called as recommend.fn()
+        create_markdown_artifact(recommendation_markdown(state.task, rows), key=artifact_key(state.task, "next"),
+                                 description=f"what to evaluate next, after run {run_id}")
+    return rows
+

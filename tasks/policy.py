@@ -118,16 +118,18 @@ def register_policies(store: str, env_task: str, policies: list[dict]) -> None:
 
 
 @task(name="record-outcomes", cache_policy=NO_CACHE)
-def record_outcomes(store: str, env_task: str, outcomes: list[dict]) -> None:
+def record_outcomes(store: str, env_task: str, outcomes: list[dict]) -> dict[str, float | None]:
     """Per policy of ``env_task``: store its measured return, or mark it failed with the message the user sees.
 
-    ``outcomes``: dicts with policy_id, measurement (mean_return, stderr, success_rate, or None)
-    and error (None when it did not fail).
+    ``outcomes``: dicts with policy_id, measurement (mean_return, stderr, success_rate and, from a
+    rollout, episode_returns; or None) and error (None when it did not fail).
+
+    Returns policy_id -> the measured return on record (rollouts, sidecar or `pi2vec measure`).
     """
     rows = []
     for outcome in outcomes:
         m = outcome["measurement"]
         rows.append((outcome["policy_id"],
                      None if m is None else (m["mean_return"], m.get("stderr"), m.get("success_rate")),
-                     outcome["error"]))
-    Catalog(store).record_outcomes(env_task, rows)
+                     outcome["error"], None if m is None else m.get("episode_returns")))
+    return Catalog(store).record_outcomes(env_task, rows)

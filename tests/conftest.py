@@ -70,3 +70,8 @@ class Policy(torch.nn.Module):
 def save_checkpoint(path: Path, seed: int) -> str:
     torch.jit.script(Policy(seed)).save(str(path))
     return str(path)
+
+
+def flat(output: str) -> str:
+    """CLI output without rich's box drawing and line wrapping."""
+    return " ".join(output.replace("│", " ").split())

@@ -3,14 +3,10 @@
 import numpy as np
 from typer.testing import CliRunner
 
+from conftest import flat
 from flows.cli import app
 
 runner = CliRunner()
-
-
-def flat(output: str) -> str:
-    """The output without rich's box drawing and line wrapping."""
-    return " ".join(output.replace("│", " ").split())
 
 
 def test_evaluate_the_embedded_aops_data():

@@ -6,13 +6,14 @@ checkpoint; a changed encoder config reruns only that encoder's branch, and swit
 restores the earlier Ψ. A broken checkpoint fails alone.
 """
 
+import re
 from pathlib import Path
 
 import pytest
 from prefect.testing.utilities import prefect_test_harness
 
 from flows.pipeline import pipeline
-from conftest import save_checkpoint
+from conftest import flat, save_checkpoint
 from storage.catalog import Catalog
 
 TINY = Path(__file__).parent / "configs" / "tiny.toml"
@@ -57,13 +58,13 @@ def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
     report_dir = Path(first["report_dir"])
     assert (report_dir / "report.html").is_file() and (report_dir / "scatter.png").is_file()
     (metric_rows,), = catalog.query("select count(*) from metrics where run_id = ?", [first["run_id"]])
-    assert metric_rows == 3 * len(first["evaluation"]["rows"])
+    assert metric_rows == 3 * len(first["evaluation"]["rows"]) + 1  # and the GP intervals' coverage
 
 
 def test_rerun_is_all_cache_hits(store, first):
     again = run(store)
     for task, states in again["task_states"].items():
-        if task not in ("verify-dataset", "register-policies", "record-outcomes", "aggregate", "evaluate",
+        if task not in ("verify-dataset", "register-policies", "record-outcomes", "aggregate", "evaluate", "recommend",
                         "report"):  # these run every time by design
             assert states.get("Completed", 0) == 0, (task, states)
 
@@ -152,3 +153,72 @@ def test_sidecar_measured_return_makes_a_checkpoint_measured(store, first, tmp_p
     assert "measured-on-robot" in result["evaluation"]["names"]
     (value,), = Catalog(store).query("select measured_return from policies where name = 'measured-on-robot'")
     assert value == 321.5
+
+
+def test_a_run_records_what_to_evaluate_next_in_duckdb_and_as_an_artifact(store, first):
+    from prefect.artifacts import Artifact
+
+    recommendation = first["evaluation"]["recommendation"]
+    assert len(recommendation) == 3  # [selection] budget
+    names = {p[0] for p in Catalog(store).query("select name from policies")}
+    assert {r["name"] for r in recommendation} <= names
+    (rows,), = Catalog(store).query("select count(*) from recommendations where run_id = ?", [first["run_id"]])
+    assert rows == 3
+    catalog = Catalog(store)
+    latest = catalog.query("select name from recommendations where run_id = ? order by position",
+                           [catalog.latest_run()])
+    artifact = Artifact.get("pi2vec-drawer-open-v3-next")  # the latest run's, like the DuckDB rows
+    assert artifact is not None and all(f"| {name} |" in artifact.data for name, in latest)
+    assert first["evaluation"]["calibration"]["predictions"] == ZOO * 2  # every policy held out once per repeat
+
+
+def test_cli_measure_records_episodes_reranks_without_training_and_the_next_run_uses_them(store, first, tmp_path):
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    runner = CliRunner()
+    checkpoint = save_checkpoint(tmp_path / "on-the-robot.pt", seed=21)
+    added = run(store, extra=[checkpoint])
+    assert "on-the-robot" in [r["name"] for r in added["evaluation"]["ranking"]]
+    ranked = runner.invoke(app, ["rank", "--store", str(store)])
+    assert ranked.exit_code == 0, ranked.output
+    assert "on-the-robot" in ranked.output and "GP " in ranked.output and "near: " in ranked.output
+
+    catalog = Catalog(store)
+    (psi_before,), = catalog.query("select count(*) from psi")
+    (runs_before,), = catalog.query("select count(*) from runs")
+    suggested = runner.invoke(app, ["next", "--store", str(store), "--budget", "2", "--rule", "ei"])
+    assert suggested.exit_code == 0, suggested.output
+    assert [row[5] for row in catalog.latest_recommendation()] == ["ei", "ei"]
+
+    measured = runner.invoke(app, ["measure", "on-the-robot", "10", "14", "--store", str(store)])
+    assert measured.exit_code == 0, measured.output
+    assert "measured return now 12.0 over 2" in measured.output
+    assert "Evaluate next" in measured.output
+    again = runner.invoke(app, ["measure", checkpoint, "18", "--store", str(store)])  # by path, by content
+    assert again.exit_code == 0 and "measured return now 14.0 over 3" in again.output
+    assert catalog.query("select count(*) from psi") == [(psi_before,)]  # nothing trained
+    assert catalog.query("select count(*) from runs") == [(runs_before,)]
+    rerank = runner.invoke(app, ["rank", "--store", str(store)])
+    assert not re.search(r"\d\. on-the-robot", rerank.output)  # measured now: a neighbour, no longer ranked
+
+    rerun = run(store, extra=[checkpoint])  # the pipeline counts it as measured now
+    assert "on-the-robot" in rerun["evaluation"]["names"]
+    assert rerun["evaluation"]["values"][rerun["evaluation"]["names"].index("on-the-robot")] == 14.0
+    assert counts(rerun, "train-psi")[0] == 0
+
+
+def test_cli_measure_rejects_unknown_checkpoints_and_bad_returns(store, first):
+    from typer.testing import CliRunner
+
+    from flows.cli import app
+
+    runner = CliRunner()
+    (episodes_before,), = Catalog(store).query("select count(*) from episodes")
+    unknown = runner.invoke(app, ["measure", "no-such-policy", "1.0", "--store", str(store)])
+    assert unknown.exit_code == 2 and "neither a checkpoint file nor a policy" in flat(unknown.output)
+    name = first["evaluation"]["names"][0]
+    bad = runner.invoke(app, ["measure", name, "nan", "--store", str(store)])
+    assert bad.exit_code == 2 and "must be finite" in flat(bad.output)
+    assert Catalog(store).query("select count(*) from episodes") == [(episodes_before,)]

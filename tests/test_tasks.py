@@ -11,7 +11,7 @@ from pi2vec_core.policies import PolicyLoadError, policy_identity
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from tasks.data import build_zoo, collect_dataset, measure_return
-from tasks.evaluate import evaluate
+from tasks.evaluate import evaluate, recommend
 from tasks.features import encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.report import report
@@ -115,13 +115,26 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     assert catalog.query("select status, error from policies where policy_id = ?",
                          [policies[1]["policy_id"]]) == [("failed", "broken: fix the checkpoint")]
     labels = {f"{n}/{v}": features[n] for n in features for v in ("phi", "delta")}
+    catalog.start_run("run-1", {}, "drawer-open-v3")
     result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, dataset["key"], policies, labels,
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True}, 0.99)
     names = [row["representation"] for row in result["rows"]]
     assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
     assert [r["name"] for r in result["ranking"]] == [policies[-1]["name"]]
+    ranked = result["ranking"][0]
+    assert ranked["gp_low"] <= ranked["gp_mean"] <= ranked["gp_high"]
+    assert [n["name"] for n in ranked["neighbours"]] and len(ranked["neighbours"]) == 3
+    gp_row = f"GP on {result['ranked_with']}"
+    assert gp_row in names
     (metrics,), = catalog.query("select count(*) from metrics where run_id = 'run-1'")
-    assert metrics == 3 * len(names)
+    assert metrics == 3 * len(names) + 1  # and the GP's coverage
+    (coverage,), = catalog.query("select mean from metrics where run_id = 'run-1' and metric = 'coverage'")
+    assert coverage == result["calibration"]["coverage"] and 0 <= coverage <= 1
+    assert catalog.query("select policy_id from intervals where run_id = 'run-1'") == [(ranked["policy_id"],)]
+    recommended = recommend.fn(store, "run-1")
+    assert len(recommended) == 3  # [selection] budget; policies[1] failed and is never recommended
+    assert policies[1]["policy_id"] not in {r["policy_id"] for r in recommended}
+    assert [row[1] for row in catalog.latest_recommendation()] == [r["name"] for r in recommended]
     directory = Path(report.fn(str(tmp_path / "reports"), "run-1", result))
     assert {"report.md", "report.html", "scatter.png", "metrics.png"} <= {p.name for p in directory.iterdir()}
     assert "π2vec BEST-φ" in (directory / "report.md").read_text()

@@ -1,0 +1,147 @@
+"""The answer a user reads: the ranking of unmeasured policies with intervals and reasons, and
+which policies to evaluate next.
+
+The order is the ridge regression's on the chosen representation (the one whose metrics the
+study reports); beside each prediction sit the GP's mean and interval on the same
+representation, a warning when the prediction extrapolates far beyond the measured returns,
+and the nearest measured policies in that representation (a reason a person can check).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from pi2vec_core.active_selection import RULES, acquisition, recommend_batch
+from pi2vec_core.study import StudyConfig, rank_new_policies
+from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_policies, ope_prior_mean, posterior, range_warning
+
+PRIORS = ("none", "fqe")
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """``[selection]``: intervals and the next evaluations.
+
+    Attributes:
+      budget: evaluations ``pi2vec next`` and the scheduled run recommend.
+      rule: acquisition rule ("ucb" or "ei").
+      beta: UCB's width multiplier.
+      prior: GP prior mean: "none" or "fqe" (the FQE estimate, fitted to measured returns).
+      level: central probability of the intervals.
+      neighbours: nearest measured policies shown per prediction.
+    """
+
+    budget: int = 3
+    rule: str = "ucb"
+    beta: float = 2.0
+    prior: str = "none"
+    level: float = 0.9
+    neighbours: int = 3
+
+    def __post_init__(self) -> None:
+        if self.budget < 1:
+            raise ValueError(f"selection.budget={self.budget}: recommend at least 1 evaluation")
+        if self.rule not in RULES:
+            raise ValueError(f"selection.rule={self.rule!r}: choose one of {list(RULES)}")
+        if self.prior not in PRIORS:
+            raise ValueError(f"selection.prior={self.prior!r}: choose one of {list(PRIORS)}")
+        if not 0 < self.level < 1:
+            raise ValueError(f"selection.level={self.level}: must be in (0, 1), e.g. 0.9")
+        if self.neighbours < 0:
+            raise ValueError(f"selection.neighbours={self.neighbours}: must be >= 0")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class RankedPolicy:
+    """One unmeasured policy. ``index`` is its row in the new policies; ``neighbours`` holds
+    (row in the measured policies, distance) pairs, nearest first."""
+
+    index: int
+    predicted_return: float
+    gp_mean: float
+    gp_low: float
+    gp_high: float
+    warning: str | None
+    neighbours: tuple[tuple[int, float], ...]
+
+
+@dataclass(frozen=True)
+class Recommendation:
+    """One evaluation to run next: the policy's row among all policies, and why."""
+
+    index: int
+    gp_mean: float
+    gp_std: float
+    score: float
+
+
+def rank_with_intervals(
+    values: np.ndarray,
+    counts: np.ndarray,
+    episode_variance: float | None,
+    fitted: Mapping[str, np.ndarray],
+    new: Mapping[str, np.ndarray],
+    candidates: tuple[str, ...],
+    study: StudyConfig,
+    selection: SelectionConfig = SelectionConfig(),
+) -> tuple[str, list[RankedPolicy]]:
+    """Rank the new policies, best first, each with a GP interval, a range check and neighbours.
+
+    Args:
+      values: [P] measured returns; counts: [P] episodes behind each (1 for a bare mean).
+      episode_variance: pooled per-episode variance, or None when unknown.
+      fitted / new: name -> [P, D] / [Q, D] representations of measured / new policies.
+      candidates: names the representation is chosen among (see ``rank_new_policies``).
+
+    Returns:
+      (representation used, ranked policies).
+    """
+    chosen, predicted = rank_new_policies(values, fitted, new, candidates, study)
+    features = np.concatenate([fitted[chosen], new[chosen]])
+    num_new = len(new[chosen])
+    evidence = Evidence(np.concatenate([counts, np.zeros(num_new, dtype=int)]),
+                        np.concatenate([values, np.zeros(num_new)]), episode_variance)
+    post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed))
+    low, high = interval(post.mean, post.std, selection.level)
+    order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
+                        else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))
+    ranked = []
+    for q in np.argsort(-predicted, kind="stable"):
+        g = len(values) + q
+        warning = range_warning(float(predicted[q]), values)
+        ranked.append(RankedPolicy(int(q), float(predicted[q]), float(post.mean[g]), float(low[g]), float(high[g]),
+                                   warning, tuple((int(i), float(d)) for i, d in zip(order[q], distances[q]))))
+    return chosen, ranked
+
+
+def next_evaluations(
+    features: np.ndarray,
+    counts: np.ndarray,
+    means: np.ndarray,
+    episode_variance: float | None,
+    selection: SelectionConfig = SelectionConfig(),
+    ope: np.ndarray | None = None,
+    seed: int = 0,
+) -> list[Recommendation]:
+    """The ``selection.budget`` evaluations to run next, over every policy (measured ones may
+    be worth another episode), by the acquisition rule on the GP over ``features``.
+
+    Args:
+      features: [P, D] the ranking's representation of every policy.
+      counts, means: [P] episodes and mean return so far (counts 0 = unmeasured).
+      ope: [P] OPE estimate, required when ``selection.prior`` is "fqe".
+    """
+    if selection.prior == "fqe" and ope is None:
+        raise ValueError("selection.prior = 'fqe' needs FQE estimates: set evaluation.fqe = true and rerun")
+    evidence = Evidence(np.asarray(counts), np.asarray(means, dtype=float), episode_variance)
+    prior = ope_prior_mean(ope, evidence) if selection.prior == "fqe" else None
+    config = GPConfig(level=selection.level, seed=seed)
+    picks, post = recommend_batch(features, evidence, selection.budget, prior, config, selection.rule, selection.beta)
+    scores = acquisition(post, selection.rule, selection.beta)
+    return [Recommendation(i, float(post.mean[i]), float(post.std[i]), float(scores[i])) for i in picks]

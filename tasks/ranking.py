@@ -1,0 +1,160 @@
+"""Re-ranking from the catalog alone: what `pi2vec rank`, `next` and `measure` and the scheduled
+run's recommendation read. No ψ is trained: measured returns, Ψ rows and the run's settings
+come from DuckDB. Plain functions (no Prefect import), so the commands answer quickly.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from pi2vec_core.ranking import RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
+from pi2vec_core.study import StudyConfig
+from pi2vec_core.uncertainty import pooled_episode_variance
+from storage.catalog import Catalog
+
+ACTIONS = "Actions"
+FQE = "FQE (OPE)"
+
+
+def psi_name(label: str) -> str:
+    """"random/delta" -> "π2vec Δrandom"."""
+    encoder, variant = label.split("/")
+    return f"π2vec {'Δ' if variant == 'delta' else ''}{encoder}"
+
+
+@dataclass(frozen=True)
+class SettingState:
+    """Everything a re-ranking needs for one run's setting, as the catalog holds it now.
+
+    Attributes:
+      run_id, task: the run it started from and its setting.
+      policies: dicts with policy_id and name, one per policy of the run.
+      counts: [P] episodes on record (1 for a bare measured mean, 0 unmeasured).
+      means: [P] measured return (0 where unmeasured).
+      episode_variance: pooled per-episode variance of the recorded episodes, or None.
+      representations: name -> [P, D] (Actions and every Ψ of the run).
+      candidates: the names the ranking chooses among.
+      fqe: [P] FQE estimate, or None.
+    """
+
+    run_id: str
+    task: str
+    policies: list[dict]
+    counts: np.ndarray
+    means: np.ndarray
+    episode_variance: float | None
+    representations: dict[str, np.ndarray]
+    candidates: tuple[str, ...]
+    fqe: np.ndarray | None
+    study: StudyConfig
+    selection: SelectionConfig
+
+    @property
+    def measured(self) -> np.ndarray:
+        return self.counts > 0
+
+
+def ranking_inputs(catalog_key: str, labels: list[str], policy_ids: list[str], study: StudyConfig,
+                   selection: dict) -> dict:
+    """What a run records so that its setting can be re-ranked later (runs.ranking_inputs)."""
+    return {"catalog_key": catalog_key, "labels": labels, "policy_ids": policy_ids, "study": vars(study),
+            "selection": selection}
+
+
+def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(counts, means, pooled episode variance) of ``policies`` (dicts with policy_id and measured_return)."""
+    episodes = catalog.episode_returns(task, [p["policy_id"] for p in policies])
+    counts = np.array([len(episodes.get(p["policy_id"], [])) or int(p["measured_return"] is not None) for p in policies])
+    means = np.array([p["measured_return"] if p["measured_return"] is not None else 0.0 for p in policies], dtype=float)
+    return counts, means, pooled_episode_variance([np.asarray(v) for v in episodes.values()])
+
+
+def load_state(catalog: Catalog, run_id: str) -> SettingState:
+    """The run's setting with the measurements on record now (raises ValueError if it cannot be re-ranked)."""
+    rows = catalog.query("select task, ranking_inputs from runs where run_id = ?", [run_id])
+    if not rows or rows[0][1] is None:
+        raise ValueError(f"run {run_id} recorded no ranking inputs (a run of an older pi2vec): run `pi2vec run` again")
+    task, inputs = rows[0][0], json.loads(rows[0][1])
+    ids = inputs["policy_ids"]
+    by_id = {p["policy_id"]: p for p in catalog.policies(ids) if p["task"] == task}
+    policies = [by_id[i] for i in ids if i in by_id and by_id[i]["status"] == "ok"]
+    ids = [p["policy_id"] for p in policies]
+    psi = catalog.psi_vectors(inputs["catalog_key"], ids)
+    baselines = catalog.baseline_vectors(inputs["catalog_key"], ids)
+    representations = {}
+    if all(i in baselines.get("actions", {}) for i in ids):
+        representations[ACTIONS] = np.array([baselines["actions"][i] for i in ids], dtype=float)
+    for label in inputs["labels"]:
+        vectors = psi.get(tuple(label.split("/")), {})
+        if all(i in vectors for i in ids):
+            representations[psi_name(label)] = np.array([vectors[i] for i in ids], dtype=float)
+    candidates = tuple(psi_name(label) for label in inputs["labels"] if psi_name(label) in representations) or (ACTIONS,)
+    fqe = baselines.get("fqe", {})
+    counts, means, variance = measurement_evidence(catalog, task, policies)
+    return SettingState(run_id, task, [{"policy_id": p["policy_id"], "name": p["name"]} for p in policies], counts,
+                        means, variance, representations, candidates,
+                        np.array([fqe[i][0] for i in ids]) if ids and all(i in fqe for i in ids) else None,
+                        StudyConfig(**inputs["study"]), SelectionConfig(**inputs["selection"]))
+
+
+def ranking_entries(chosen: str, ranked: list[RankedPolicy], measured: list[dict], new: list[dict],
+                    values: np.ndarray, level: float) -> list[dict]:
+    """Ranked policies as the rows the CLI, the report and DuckDB show."""
+    return [{"name": new[r.index]["name"], "policy_id": new[r.index]["policy_id"], "predicted_return": r.predicted_return,
+             "representation": chosen, "gp_mean": r.gp_mean, "gp_low": r.gp_low, "gp_high": r.gp_high, "level": level,
+             "warning": r.warning,
+             "neighbours": [{"name": measured[i]["name"], "measured_return": float(values[i]), "distance": d}
+                            for i, d in r.neighbours]}
+            for r in ranked]
+
+
+def current_ranking(state: SettingState) -> list[dict]:
+    """The unmeasured policies of the setting, best first, from the measurements on record now."""
+    measured, new = state.measured, ~state.measured
+    if new.sum() == 0:
+        return []
+    if measured.sum() < 2:
+        raise ValueError(f"{int(measured.sum())} measured policies in {state.task}: measure at least 2 to rank")
+    pick = lambda mask: {n: r[mask] for n, r in state.representations.items()}  # noqa: E731
+    values = state.means[measured]
+    chosen, ranked = rank_with_intervals(values, state.counts[measured], state.episode_variance, pick(measured),
+                                         pick(new), state.candidates, state.study, state.selection)
+    policies = np.array(state.policies, dtype=object)
+    return ranking_entries(chosen, ranked, list(policies[measured]), list(policies[new]), values, state.selection.level)
+
+
+def ranking_representation(state: SettingState) -> str:
+    """The representation the ranking uses (chosen among the candidates on the measured policies)."""
+    from pi2vec_core.evaluation import RegressionConfig, select_representation
+
+    measured = state.measured
+    return select_representation({n: state.representations[n][measured] for n in state.candidates},
+                                 state.means[measured], state.study.folds, state.study.seed,
+                                 RegressionConfig(alpha=state.study.alpha))
+
+
+def current_recommendation(state: SettingState, selection: SelectionConfig | None = None) -> list[dict]:
+    """The next evaluations (policy name, GP mean and std, score), on the ranking's representation."""
+    selection = selection or state.selection
+    name = ranking_representation(state) if state.measured.sum() >= 2 else state.candidates[0]
+    picks = next_evaluations(state.representations[name], state.counts, state.means, state.episode_variance,
+                             selection, state.fqe, state.study.seed)
+    return [{"position": k, "policy_id": state.policies[r.index]["policy_id"], "name": state.policies[r.index]["name"],
+             "measured_episodes": int(state.counts[r.index]), "gp_mean": r.gp_mean, "gp_std": r.gp_std,
+             "score": r.score, "rule": selection.rule, "representation": name}
+            for k, r in enumerate(picks, 1)]
+
+
+def recommendation_markdown(task: str, rows: list[dict]) -> str:
+    """The recommendation as a short Markdown table (artifact and CLI)."""
+    lines = [f"# Evaluate next in {task}", "", "| # | policy | episodes so far | GP mean | GP std | score |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['position']} | {r['name']} | {r['measured_episodes']} | {r['gp_mean']:.1f} | {r['gp_std']:.1f} | "
+              f"{r['score']:.1f} |" for r in rows]
+    if rows:
+        lines += ["", f"Rule: {rows[0]['rule']} on {rows[0]['representation']}; record results with "
+                      "`pi2vec measure CHECKPOINT RETURN ...`."]
+    return "\n".join(lines) + "\n"

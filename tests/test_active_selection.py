@@ -1,0 +1,90 @@
+"""Acquisition rules, batches that spread out, and the simulated selection loop."""
+
+import numpy as np
+import pytest
+from scipy import stats
+from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+from pi2vec_core.active_selection import (
+    SelectionMethod,
+    acquisition,
+    best_guess,
+    recommend_batch,
+    simple_regret,
+    simulate_selection,
+)
+from pi2vec_core.uncertainty import Evidence, Posterior
+
+
+def test_ucb_and_ei_known_answers():
+    post = Posterior(np.array([1.0, 0.0, 1.0]), np.array([0.5, 1.0, 0.0]), 0.0, None)
+    np.testing.assert_allclose(acquisition(post, "ucb", beta=2.0), [2.0, 2.0, 1.0])
+    ei = acquisition(post, "ei")
+    assert ei[0] == pytest.approx(0.5 * stats.norm.pdf(0.0))  # at the best mean: σ φ(0)
+    assert ei[1] == pytest.approx(-1.0 * stats.norm.cdf(-1.0) + stats.norm.pdf(-1.0))
+    assert ei[2] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="choose one of"):
+        acquisition(post, "thompson")
+
+
+def test_best_guess_prefers_a_measured_policy_on_ties():
+    post = Posterior(np.array([5.0, 5.0, 1.0]), np.ones(3), 0.0, None)
+    assert best_guess(post, np.array([0, 3, 1])) == 1
+
+
+def test_a_batch_spreads_over_two_clusters_instead_of_repeating_one():
+    # two tight clusters of unmeasured policies, far apart, both uncertain: a batch of two
+    # must visit both (the hallucinated episode shrinks the std of the first cluster)
+    features = np.array([[0.0], [0.01], [10.0], [10.01], [5.0]])
+    evidence = Evidence(np.array([0, 0, 0, 0, 3]), np.array([0.0, 0.0, 0.0, 0.0, 1.0]), 1.0)
+    kernel = ConstantKernel(1.0, "fixed") * Matern(0.3, "fixed", nu=2.5) + WhiteKernel(1e-4, "fixed")
+    picks, _ = recommend_batch(features, evidence, budget=2, kernel=kernel)  # fixed: the batch logic alone
+    clusters = {0 if p < 2 else 1 if p < 4 else 2 for p in picks}
+    assert clusters == {0, 1}
+
+
+def test_simple_regret_is_normalised():
+    assert simple_regret(np.array([0.0, 5.0, 10.0]), 1) == pytest.approx(0.5)
+
+
+def _toy_problem(seed=0, policies=30):
+    rng = np.random.default_rng(seed)
+    features = rng.uniform(-1, 1, size=(policies, 2))
+    values = np.sin(2 * features[:, 0]) + features[:, 1]
+    samples = [v + rng.normal(scale=0.3, size=200) for v in values]
+    return features, samples, values
+
+
+def test_a_kernel_that_knows_the_structure_finds_the_best_policy_sooner():
+    features, samples, _ = _toy_problem()
+    budget, seeds = 12, range(6)
+    curves = {
+        strategy: np.mean([simulate_selection(samples, SelectionMethod(strategy), budget, s, features)
+                           for s in seeds], axis=0)
+        for strategy in ("random", "independent", "gp")
+    }
+    # 30 policies and 12 evaluations: without a kernel at most 12 are ever seen
+    assert curves["gp"][-1] < curves["random"][-1]
+    assert curves["gp"][-1] < curves["independent"][-1]
+    assert curves["gp"][-1] < 0.15
+
+
+def test_an_informative_ope_prior_helps_the_first_pick():
+    features, samples, values = _toy_problem(1)
+    ope = values + np.random.default_rng(2).normal(scale=0.05, size=len(values))
+    first = [simulate_selection(samples, SelectionMethod("independent", ope_prior=True), 1, s, features, ope)[0]
+             for s in range(3)]
+    blind = [simulate_selection(samples, SelectionMethod("independent"), 1, s, features)[0] for s in range(3)]
+    assert np.mean(first) < 0.1 < np.mean(blind)
+
+
+def test_simulation_bad_inputs():
+    _, samples, _ = _toy_problem()
+    with pytest.raises(ValueError, match="needs features"):
+        simulate_selection(samples, SelectionMethod("gp"), 3, 0)
+    with pytest.raises(ValueError, match="needs the OPE"):
+        simulate_selection(samples, SelectionMethod("independent", ope_prior=True), 3, 0)
+    with pytest.raises(ValueError, match="strategy="):
+        SelectionMethod("bandit")
+    with pytest.raises(ValueError, match="same value"):
+        simulate_selection([np.ones(3), np.ones(3)], SelectionMethod("random"), 2, 0)
