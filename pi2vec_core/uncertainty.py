@@ -198,23 +198,28 @@ def interval(mean: np.ndarray, std: np.ndarray, level: float = 0.9) -> tuple[np.
     return mean - half, mean + half
 
 
-def ope_prior_mean(ope: np.ndarray, evidence: Evidence) -> np.ndarray:
-    """AOPS's prior: the OPE estimate mapped to return units by least squares on the measured policies.
+def ope_prior_mean(ope: np.ndarray, evidence: Evidence, pseudo_policies: float = 3.0) -> np.ndarray:
+    """AOPS's prior: the OPE estimate mapped to return units, m = b + a · z(OPE).
 
-    With fewer than three measured policies the map is not identified: the prior is the mean
-    measured return (0 with none) plus the OPE estimate's z-score times a millionth of the
-    spread, so it only breaks ties in favour of policies the OPE ranks higher.
+    The slope is fitted by least squares on the measured policies, shrunk towards a0 = the
+    measured returns' spread (the OPE ranks perfectly) by ``pseudo_policies`` policies' worth of
+    weight, so one or two measurements cannot flip or blow up the map. With nothing measured
+    the prior only breaks ties in favour of what the OPE ranks higher.
     """
     ope = np.asarray(ope, dtype=float)
     check_finite("ope", ope)
     measured = evidence.measured
     z = (ope - ope.mean()) / (ope.std() or 1.0)
-    if len(measured) < 3 or np.ptp(ope[measured]) == 0:
-        level = float(np.mean(evidence.means[measured])) if len(measured) else 0.0
-        spread = float(np.sqrt(evidence.episode_variance or 1.0))
-        return level + 1e-6 * spread * z
-    slope, intercept = np.polyfit(z[measured], np.asarray(evidence.means, dtype=float)[measured], 1, w=np.sqrt(evidence.counts[measured]))
-    return intercept + slope * z
+    if len(measured) == 0:
+        return 1e-6 * z
+    weights = np.asarray(evidence.counts, dtype=float)[measured]
+    y = np.asarray(evidence.means, dtype=float)[measured]
+    y_bar, z_bar = np.average(y, weights=weights), np.average(z[measured], weights=weights)
+    spread = y.std() if len(measured) > 1 and y.std() > 0 else np.sqrt(evidence.episode_variance or 1.0)
+    zc, yc = z[measured] - z_bar, y - y_bar
+    slope = ((weights * zc * yc).sum() / weights.mean() + pseudo_policies * spread) / (
+        (weights * zc**2).sum() / weights.mean() + pseudo_policies)
+    return y_bar + slope * (z - z_bar)
 
 
 # ----------------------------------------------------------------------------- checks a reader can make

@@ -54,14 +54,22 @@ def test_pooled_episode_variance_known_answer():
     assert pooled_episode_variance([np.array([5.0])]) is None
 
 
-def test_ope_prior_recovers_an_affine_map_and_only_breaks_ties_before_three_measurements():
-    ope = np.array([0.1, 0.5, 0.2, 0.9, 0.4])
-    true = 3.0 * ope + 2.0
-    evidence = Evidence(np.array([2, 2, 2, 0, 0]), np.where(np.arange(5) < 3, true, 0.0), 1.0)
-    np.testing.assert_allclose(ope_prior_mean(ope, evidence), true, atol=1e-9)
-    sparse = ope_prior_mean(ope, Evidence(np.array([1, 0, 0, 0, 0]), true * (np.arange(5) < 1), 1.0))
-    assert np.ptp(sparse) < 1e-5 and np.argmax(sparse) == 3
-    assert sparse.mean() == pytest.approx(true[0])
+def test_ope_prior_is_shrunk_towards_a_perfect_ranking_until_measurements_say_otherwise():
+    ope = np.linspace(0.0, 1.0, 40)
+    z = (ope - ope.mean()) / ope.std()
+    # nothing measured: only the OPE's order
+    blind = ope_prior_mean(ope, Evidence(np.zeros(40, dtype=int), np.zeros(40), None))
+    assert np.ptp(blind) < 1e-5 and np.argmax(blind) == 39
+    # one policy measured: the map passes through it with the slope of one episode's std
+    one = ope_prior_mean(ope, Evidence((np.arange(40) == 5).astype(int), np.where(np.arange(40) == 5, 7.0, 0.0), 4.0))
+    assert one[5] == pytest.approx(7.0)
+    np.testing.assert_allclose(np.diff(one), 2.0 * np.diff(z))
+    # many measured, returns affine in the OPE with a negative slope: the data win
+    true = -3.0 * z + 2.0
+    many = ope_prior_mean(ope, Evidence(np.full(40, 2), true, 1.0))
+    slope = np.polyfit(z, many, 1)[0]
+    assert -3.0 < slope < -2.4
+    assert many.mean() == pytest.approx(2.0)
 
 
 def test_intervals_are_calibrated_on_data_drawn_from_the_model():
