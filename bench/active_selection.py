@@ -1,7 +1,7 @@
 """Simulated active policy selection: simple regret against robot evaluations, and interval calibration.
 
-    .venv/bin/python bench/active_selection.py [--seeds 50] [--budget 50] [--store bench-store/study]
-                                               [--episodes 10] [--out docs/active-selection]
+    .venv/bin/python bench/active_selection.py [--sets aops metaworld] [--seeds 50] [--budget 50]
+                                               [--store bench-store/study] [--episodes 10] [--out DIR]
 
 Each "robot evaluation" draws one episode return of the chosen policy (with replacement from
 its recorded episodes); after each, the model is refitted and its pick is the highest
@@ -174,6 +174,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--budget", type=int, default=50)
+    parser.add_argument("--sets", nargs="+", choices=("aops", "metaworld"), default=["aops", "metaworld"])
     parser.add_argument("--aops", type=Path, default=REPO / "data" / "aops_cartpole.npz")
     parser.add_argument("--store", type=Path, default=Path("bench-store/study"),
                         help="a store made by bench/metaworld_study.py (skipped if absent)")
@@ -183,8 +184,10 @@ def main() -> None:
     args = parser.parse_args()
 
     started = time.perf_counter()
-    settings = [aops_setting(args.aops)]
-    if (args.store / "pi2vec.duckdb").is_file():
+    settings = [aops_setting(args.aops)] if "aops" in args.sets else []
+    if "metaworld" not in args.sets:
+        pass
+    elif (args.store / "pi2vec.duckdb").is_file():
         for task in args.tasks:
             zoo = zoo_setting(args.store, task, args.episodes)
             if zoo is not None:
@@ -196,12 +199,12 @@ def main() -> None:
         print("\n" + regret_table(setting["name"], all_curves[setting["name"]], args.budget))
     print("\nGP interval calibration (3-fold CV × 5 repeats, Matérn-5/2 on standardised representations):\n")
     print(calibration_table(settings, repeats=5))
-    plot(all_curves, args.out / "regret.png")
-    (args.out / "curves.json").parent.mkdir(parents=True, exist_ok=True)
-    (args.out / "curves.json").write_text(json.dumps(
+    stem = "-".join(args.sets)
+    plot(all_curves, args.out / f"regret-{stem}.png")
+    (args.out / f"curves-{stem}.json").write_text(json.dumps(
         {name: {label: c.mean(axis=0).round(4).tolist() for label, c in curves.items()}
          for name, curves in all_curves.items()}, indent=1))
-    print(f"\nplot: {args.out / 'regret.png'}; {time.perf_counter() - started:.0f} s in all")
+    print(f"\nplot: {args.out / f'regret-{stem}.png'}; {time.perf_counter() - started:.0f} s in all")
 
 
 if __name__ == "__main__":

@@ -222,3 +222,7 @@ def test_cli_measure_rejects_unknown_checkpoints_and_bad_returns(store, first):
     bad = runner.invoke(app, ["measure", name, "nan", "--store", str(store)])
     assert bad.exit_code == 2 and "must be finite" in flat(bad.output)
     assert Catalog(store).query("select count(*) from episodes") == [(episodes_before,)]
+    (batches,), = Catalog(store).query("select count(distinct created_at) from recommendations")
+    rule = runner.invoke(app, ["next", "--rule", "thompson", "--store", str(store)])
+    assert rule.exit_code == 2 and "selection.rule='thompson'" in flat(rule.output)
+    assert Catalog(store).query("select count(distinct created_at) from recommendations") == [(batches,)]
