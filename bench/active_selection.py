@@ -166,7 +166,7 @@ def plot(all_curves: dict[str, dict[str, np.ndarray]], path: Path) -> None:
     figure.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
     figure.tight_layout(rect=(0, 0.16, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=90)
+    figure.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(figure)
 
 

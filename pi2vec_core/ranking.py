@@ -73,9 +73,11 @@ class RankedPolicy:
 
 @dataclass(frozen=True)
 class Recommendation:
-    """One evaluation to run next: the policy's row among all policies, and why."""
+    """A policy to evaluate next: its row among all policies, how many episodes of the batch
+    it gets, and why (GP mean and std, acquisition score before the batch)."""
 
     index: int
+    episodes: int
     gp_mean: float
     gp_std: float
     score: float
@@ -130,7 +132,8 @@ def next_evaluations(
     seed: int = 0,
 ) -> list[Recommendation]:
     """The ``selection.budget`` evaluations to run next, over every policy (measured ones may
-    be worth another episode), by the acquisition rule on the GP over ``features``.
+    be worth another episode), by the acquisition rule on the GP over ``features``; one entry
+    per policy, in the order they were picked.
 
     Args:
       features: [P, D] the ranking's representation of every policy.
@@ -144,4 +147,7 @@ def next_evaluations(
     config = GPConfig(level=selection.level, seed=seed)
     picks, post = recommend_batch(features, evidence, selection.budget, prior, config, selection.rule, selection.beta)
     scores = acquisition(post, selection.rule, selection.beta)
-    return [Recommendation(i, float(post.mean[i]), float(post.std[i]), float(scores[i])) for i in picks]
+    batch = dict.fromkeys(picks, 0)  # first-pick order; a policy picked twice gets two episodes
+    for i in picks:
+        batch[i] += 1
+    return [Recommendation(i, n, float(post.mean[i]), float(post.std[i]), float(scores[i])) for i, n in batch.items()]

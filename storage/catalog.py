@@ -58,8 +58,9 @@ create table if not exists intervals (    -- GP mean and interval of each unmeas
 );
 create table if not exists recommendations (  -- which policies to evaluate next, newest batch last
     created_at timestamp, run_id varchar, task varchar, position integer, policy_id varchar, name varchar,
-    gp_mean double, gp_std double, score double, rule varchar
+    episodes integer, gp_mean double, gp_std double, score double, rule varchar
 );
+alter table recommendations add column if not exists episodes integer;  -- stores of the first version
 create table if not exists predictions (
     run_id varchar, policy_id varchar, representation varchar, predicted_value double,
     measured boolean, primary key (run_id, policy_id, representation)
@@ -372,13 +373,14 @@ class Catalog:
         if not rows:
             return
         with self.transaction() as con:
-            con.executemany("insert into recommendations values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [
-                (created, run_id, task, r["position"], r["policy_id"], r["name"], r["gp_mean"], r["gp_std"],
-                 r["score"], r["rule"]) for r in rows])
+            con.executemany("insert into recommendations (created_at, run_id, task, position, policy_id, name, episodes, "
+                            "gp_mean, gp_std, score, rule) values (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [
+                (created, run_id, task, r["position"], r["policy_id"], r["name"], r["episodes"], r["gp_mean"],
+                 r["gp_std"], r["score"], r["rule"]) for r in rows])
 
     def latest_recommendation(self) -> list[tuple]:
-        """(position, name, gp_mean, gp_std, score, rule, created_at) of the newest batch."""
-        return self.query("select position, name, gp_mean, gp_std, score, rule, created_at from recommendations "
+        """(position, name, episodes, gp_mean, gp_std, score, rule, created_at) of the newest batch."""
+        return self.query("select position, name, episodes, gp_mean, gp_std, score, rule, created_at from recommendations "
                           "where created_at = (select max(created_at) from recommendations) order by position")
 
     def latest_run(self) -> str | None:

@@ -56,9 +56,10 @@ def markdown(run_id: str, evaluation: dict) -> str:
     else:
         lines.append("No unmeasured checkpoints: add some with `pi2vec add CHECKPOINT`.")
     if evaluation.get("recommendation"):
-        lines += ["", "## Evaluate next", "", "| # | policy | episodes so far | GP mean | GP std |", "|---|---|---|---|---|"]
-        lines += [f"| {r['position']} | {r['name']} | {r['measured_episodes']} | {r['gp_mean']:.1f} | {r['gp_std']:.1f} |"
-                  for r in evaluation["recommendation"]]
+        lines += ["", "## Evaluate next", "", "| # | policy | episodes to run | episodes so far | GP mean | GP std |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {r['position']} | {r['name']} | {r['episodes']} | {r['measured_episodes']} | {r['gp_mean']:.1f} | "
+                  f"{r['gp_std']:.1f} |" for r in evaluation["recommendation"]]
     failures = evaluation.get("failures") or {}
     if failures:
         lines += ["", "## Failed", "", "| policy or encoder | error |", "|---|---|"]

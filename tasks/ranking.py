@@ -143,17 +143,17 @@ def current_recommendation(state: SettingState, selection: SelectionConfig | Non
     picks = next_evaluations(state.representations[name], state.counts, state.means, state.episode_variance,
                              selection, state.fqe, state.study.seed)
     return [{"position": k, "policy_id": state.policies[r.index]["policy_id"], "name": state.policies[r.index]["name"],
-             "measured_episodes": int(state.counts[r.index]), "gp_mean": r.gp_mean, "gp_std": r.gp_std,
+             "episodes": r.episodes, "measured_episodes": int(state.counts[r.index]), "gp_mean": r.gp_mean, "gp_std": r.gp_std,
              "score": r.score, "rule": selection.rule, "representation": name}
             for k, r in enumerate(picks, 1)]
 
 
 def recommendation_markdown(task: str, rows: list[dict]) -> str:
     """The recommendation as a short Markdown table (artifact and CLI)."""
-    lines = [f"# Evaluate next in {task}", "", "| # | policy | episodes so far | GP mean | GP std | score |",
-             "|---|---|---|---|---|---|"]
-    lines += [f"| {r['position']} | {r['name']} | {r['measured_episodes']} | {r['gp_mean']:.1f} | {r['gp_std']:.1f} | "
-              f"{r['score']:.1f} |" for r in rows]
+    lines = [f"# Evaluate next in {task}", "",
+             "| # | policy | episodes to run | episodes so far | GP mean | GP std | score |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['position']} | {r['name']} | {r['episodes']} | {r['measured_episodes']} | {r['gp_mean']:.1f} | "
+              f"{r['gp_std']:.1f} | {r['score']:.1f} |" for r in rows]
     if rows:
         lines += ["", f"Rule: {rows[0]['rule']} on {rows[0]['representation']}; record results with "
                       "`pi2vec measure CHECKPOINT RETURN ...`."]

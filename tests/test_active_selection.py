@@ -88,3 +88,18 @@ def test_simulation_bad_inputs():
         SelectionMethod("bandit")
     with pytest.raises(ValueError, match="same value"):
         simulate_selection([np.ones(3), np.ones(3)], SelectionMethod("random"), 2, 0)
+
+
+def test_next_evaluations_list_each_policy_once_with_its_episodes():
+    from pi2vec_core.ranking import SelectionConfig, next_evaluations
+
+    features, samples, values = _toy_problem(3, policies=8)
+    counts = np.full(8, 5)
+    means = np.array([s[:5].mean() for s in samples])
+    picks = next_evaluations(features, counts, means, 0.09, SelectionConfig(budget=6))
+    assert sum(p.episodes for p in picks) == 6
+    assert len({p.index for p in picks}) == len(picks)
+    with pytest.raises(ValueError, match="needs FQE estimates"):
+        next_evaluations(features, counts, means, 0.09, SelectionConfig(prior="fqe"))
+    with pytest.raises(ValueError, match="selection.budget"):
+        SelectionConfig(budget=0)

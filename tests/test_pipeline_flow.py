@@ -159,11 +159,11 @@ def test_a_run_records_what_to_evaluate_next_in_duckdb_and_as_an_artifact(store,
     from prefect.artifacts import Artifact
 
     recommendation = first["evaluation"]["recommendation"]
-    assert len(recommendation) == 3  # [selection] budget
+    assert sum(r["episodes"] for r in recommendation) == 3  # [selection] budget, a policy once per batch
     names = {p[0] for p in Catalog(store).query("select name from policies")}
     assert {r["name"] for r in recommendation} <= names
     (rows,), = Catalog(store).query("select count(*) from recommendations where run_id = ?", [first["run_id"]])
-    assert rows == 3
+    assert rows == len(recommendation) == len({r["name"] for r in recommendation})
     catalog = Catalog(store)
     latest = catalog.query("select name from recommendations where run_id = ? order by position",
                            [catalog.latest_run()])
@@ -190,7 +190,8 @@ def test_cli_measure_records_episodes_reranks_without_training_and_the_next_run_
     (runs_before,), = catalog.query("select count(*) from runs")
     suggested = runner.invoke(app, ["next", "--store", str(store), "--budget", "2", "--rule", "ei"])
     assert suggested.exit_code == 0, suggested.output
-    assert [row[5] for row in catalog.latest_recommendation()] == ["ei", "ei"]
+    batch = catalog.latest_recommendation()
+    assert {row[6] for row in batch} == {"ei"} and sum(row[2] for row in batch) == 2
 
     measured = runner.invoke(app, ["measure", "on-the-robot", "10", "14", "--store", str(store)])
     assert measured.exit_code == 0, measured.output

@@ -132,7 +132,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     assert coverage == result["calibration"]["coverage"] and 0 <= coverage <= 1
     assert catalog.query("select policy_id from intervals where run_id = 'run-1'") == [(ranked["policy_id"],)]
     recommended = recommend.fn(store, "run-1")
-    assert len(recommended) == 3  # [selection] budget; policies[1] failed and is never recommended
+    assert sum(r["episodes"] for r in recommended) == 3  # [selection] budget; policies[1] failed: never recommended
     assert policies[1]["policy_id"] not in {r["policy_id"] for r in recommended}
     assert [row[1] for row in catalog.latest_recommendation()] == [r["name"] for r in recommended]
     directory = Path(report.fn(str(tmp_path / "reports"), "run-1", result))
