@@ -6,7 +6,8 @@ most; after each, the GP is refitted and the current pick is the highest posteri
 π2vec paper names a Ψ kernel for it as future work; ``kernel="matern"`` on Ψ is that kernel.
 
 Rules (higher score = evaluate sooner):
-- ``ucb``: μ + β σ (upper confidence bound; AOPS's choice).
+- ``ucb``: μ + β σ (upper confidence bound; AOPS's choice), by default with GP-UCB's growing
+  β_t = √(2 log(P t² π² / 6δ)) (Srinivas et al. 2010).
 - ``ei``: expected improvement of the value over the best posterior mean so far.
 A batch of K is chosen greedily, each pick conditioning the GP on a hallucinated episode equal
 to its posterior mean (GP-BUCB, Desautels et al. 2014): the mean stays, the std near the picked
@@ -21,10 +22,23 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import stats
 
-from pi2vec_core.uncertainty import Evidence, GPConfig, Posterior, ope_prior_mean, pooled_episode_variance, posterior
+from pi2vec_core.uncertainty import (
+    MIN_POLICIES_TO_FIT,
+    Evidence,
+    GPConfig,
+    Posterior,
+    ope_prior_mean,
+    pooled_episode_variance,
+    posterior,
+)
 
 RULES = ("ucb", "ei")
 STRATEGIES = ("random", "independent", "gp")
+
+
+def ucb_beta(policies: int, step: int, delta: float = 0.1) -> float:
+    """GP-UCB's width for a finite set (Srinivas et al. 2010, Theorem 1): √(2 log(P t² π² / 6δ))."""
+    return float(np.sqrt(2.0 * np.log(policies * step**2 * np.pi**2 / (6.0 * delta))))
 
 
 def acquisition(post: Posterior, rule: str = "ucb", beta: float = 2.0) -> np.ndarray:
@@ -46,7 +60,7 @@ def recommend_batch(
     prior_mean: np.ndarray | None = None,
     config: GPConfig = GPConfig(),
     rule: str = "ucb",
-    beta: float = 2.0,
+    beta: float | None = None,
     kernel=None,
 ) -> tuple[list[int], Posterior]:
     """The next ``budget`` evaluations (policy indices; one may repeat) and the current posterior.
@@ -55,10 +69,13 @@ def recommend_batch(
       features: [P, D] representations; evidence: counts and means so far.
       prior_mean: [P] prior of each value (e.g. ``ope_prior_mean``), or None.
       kernel: fixed hyperparameters (default: fitted on ``evidence``).
+      beta: UCB width; None = ``ucb_beta`` at t = episodes recorded + 1.
     """
     if budget < 1:
         raise ValueError(f"budget={budget}: recommend at least one evaluation")
     current = posterior(features, evidence, prior_mean, config, kernel)
+    if beta is None:
+        beta = ucb_beta(len(features), int(np.sum(evidence.counts)) + 1)
     picks, post = [], current
     counts, means = evidence.counts.astype(float).copy(), np.asarray(evidence.means, dtype=float).copy()
     for _ in range(budget):
@@ -79,14 +96,16 @@ class SelectionMethod:
       strategy: "random" (uniform order, pick = best sample mean), "independent" (no kernel)
         or "gp" (kernel over ``features``).
       ope_prior: use the OPE estimate as the prior mean (AOPS).
-      rule, beta: acquisition rule for the model-based strategies.
+      rule, beta: acquisition rule for the model-based strategies; beta None = GP-UCB's
+        schedule ``ucb_beta`` (a fixed 2 locked onto a good-looking policy in the Metaworld
+        zoos: decided on assembly and button-press, docs/RESULTS.md).
       refit_every: refit kernel hyperparameters on every step up to 10, then every N steps.
     """
 
     strategy: str = "gp"
     ope_prior: bool = False
     rule: str = "ucb"
-    beta: float = 2.0
+    beta: float | None = None
     refit_every: int = 5
 
     def __post_init__(self) -> None:
@@ -145,8 +164,9 @@ def simulate_selection(
             prior = ope_prior_mean(ope, evidence) if method.ope_prior else None
             refit = kernel is None or step < 10 or step % method.refit_every == 0
             post = posterior(x, evidence, prior, gp_config, None if refit else kernel)
-            kernel = post.kernel if counts.sum() > 0 else None
-            choice = int(np.argmax(acquisition(post, method.rule, method.beta) + 1e-9 * rng.random(num)))
+            kernel = post.kernel if len(evidence.measured) >= MIN_POLICIES_TO_FIT else None
+            beta = method.beta if method.beta is not None else ucb_beta(num, step + 1)
+            choice = int(np.argmax(acquisition(post, method.rule, beta) + 1e-9 * rng.random(num)))
         samples = return_samples[choice]
         observed[choice].append(float(samples[rng.integers(len(samples))]))
         counts[choice] += 1

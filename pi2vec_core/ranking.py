@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from pi2vec_core.active_selection import RULES, acquisition, recommend_batch
+from pi2vec_core.active_selection import RULES, acquisition, recommend_batch, ucb_beta
 from pi2vec_core.study import StudyConfig, rank_new_policies
 from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_policies, ope_prior_mean, posterior, range_warning
 
@@ -28,7 +28,8 @@ class SelectionConfig:
     Attributes:
       budget: evaluations ``pi2vec next`` and the scheduled run recommend.
       rule: acquisition rule ("ucb" or "ei").
-      beta: UCB's width multiplier.
+      beta: UCB's width multiplier; unset = GP-UCB's schedule √(2 log(P t² π² / 6δ)), δ = 0.1,
+        t = episodes recorded + 1 (a fixed 2 stopped exploring too early in the simulations).
       prior: GP prior mean: "none" or "fqe" (the FQE estimate, fitted to measured returns).
       level: central probability of the intervals.
       neighbours: nearest measured policies shown per prediction.
@@ -36,7 +37,7 @@ class SelectionConfig:
 
     budget: int = 3
     rule: str = "ucb"
-    beta: float = 2.0
+    beta: float | None = None
     prior: str = "none"
     level: float = 0.9
     neighbours: int = 3
@@ -146,7 +147,8 @@ def next_evaluations(
     prior = ope_prior_mean(ope, evidence) if selection.prior == "fqe" else None
     config = GPConfig(level=selection.level, seed=seed)
     picks, post = recommend_batch(features, evidence, selection.budget, prior, config, selection.rule, selection.beta)
-    scores = acquisition(post, selection.rule, selection.beta)
+    beta = selection.beta if selection.beta is not None else ucb_beta(len(features), int(np.sum(counts)) + 1)
+    scores = acquisition(post, selection.rule, beta)
     batch = dict.fromkeys(picks, 0)  # first-pick order; a policy picked twice gets two episodes
     for i in picks:
         batch[i] += 1

@@ -120,11 +120,19 @@ def standardise(features: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return (features - mean) / std / np.sqrt(features.shape[1])
 
 
+MIN_POLICIES_TO_FIT = 3  # below this the marginal likelihood cannot tell signal from noise
+
+# Returns are scaled by the measured spread, so a prior variance c near 1 is natural; its lower
+# bound keeps a fit on a few near-equal returns from declaring every policy known (c → 0 stops
+# all exploration).
+SIGNAL_BOUNDS = (5e-2, 2e1)
+
+
 def _kernel(config: GPConfig) -> Kernel:
     if config.kernel == "independent":
         # on one-hot codes a tiny fixed length scale makes every off-diagonal entry 0
-        return ConstantKernel(1.0, (1e-3, 1e3)) * Matern(1e-3, "fixed", nu=2.5)
-    return ConstantKernel(1.0, (1e-3, 1e3)) * Matern(1.0, (1e-2, 1e2), nu=2.5) + WhiteKernel(0.1, (1e-6, 1e1))
+        return ConstantKernel(1.0, SIGNAL_BOUNDS) * Matern(1e-3, "fixed", nu=2.5)
+    return ConstantKernel(1.0, SIGNAL_BOUNDS) * Matern(1.0, (1e-2, 1e2), nu=2.5) + WhiteKernel(0.1, (1e-6, 1e1))
 
 
 def _white_level(kernel: Kernel) -> float:
@@ -147,7 +155,8 @@ def posterior(
       evidence: counts and means per policy.
       prior_mean: [P] prior mean of each value (default: the mean measured return).
       config: kernel and interval settings.
-      kernel: a fitted kernel from an earlier ``posterior``: used as is, nothing refitted.
+      kernel: a fitted kernel from an earlier ``posterior``: used as is, nothing refitted. With
+        fewer than ``MIN_POLICIES_TO_FIT`` measured policies the default kernel is used unfitted.
 
     Returns:
       Posterior of every policy, in return units.
@@ -173,13 +182,18 @@ def posterior(
     residual = means[measured] - prior[measured]
     offset = residual.mean() if prior_mean is None else 0.0
     scale = residual.std() if len(measured) > 1 else 0.0
+    if len(measured) < MIN_POLICIES_TO_FIT:
+        # The spread between policies is not identified yet: take the returns' own magnitude
+        # (or one episode's noise, if larger) so unmeasured policies stay worth exploring.
+        scale = max(scale, np.sqrt(evidence.episode_variance or 0.0), float(np.sqrt(np.mean(means[measured] ** 2))))
     if not scale > 0:
-        scale = np.sqrt(evidence.episode_variance) if evidence.episode_variance else max(abs(residual[0]), 1.0)
+        scale = 1.0
     noise = np.zeros(len(measured)) if evidence.episode_variance is None else evidence.episode_variance / counts[measured]
+    fit = kernel is None and len(measured) >= MIN_POLICIES_TO_FIT
     model = GaussianProcessRegressor(
         _kernel(config) if kernel is None else kernel,
         alpha=noise / scale**2 + 1e-8,
-        optimizer="fmin_l_bfgs_b" if kernel is None else None,
+        optimizer="fmin_l_bfgs_b" if fit else None,
         n_restarts_optimizer=config.restarts,
         random_state=config.seed,
     )
