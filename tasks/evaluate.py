@@ -29,6 +29,8 @@ from tasks.ranking import (
     recommendation_markdown,
 )
 
+CALIBRATION_REPEATS = 3
+
 
 @task(name="evaluate")
 def evaluate(
@@ -107,8 +109,10 @@ def evaluate(
                                        RegressionConfig(alpha=config.alpha))
     calibrated = None
     if len(measured) >= max(config.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
-        checked = calibration(fitted[chosen], Evidence(counts, values, episode_variance), config.folds, config.repeats,
-                              config.seed, GPConfig(level=selection_config.level, seed=config.seed))
+        # 3 repeats from one optimiser start: ~9 GP fits, about a second (30 fits with restarts took 18 s)
+        checked = calibration(fitted[chosen], Evidence(counts, values, episode_variance), config.folds,
+                              min(config.repeats, CALIBRATION_REPEATS), config.seed,
+                              GPConfig(level=selection_config.level, restarts=0, seed=config.seed))
         gp_name = f"GP on {chosen}"
         for metric in METRICS:
             s = checked.cv.summary[metric]

@@ -56,6 +56,10 @@ class SettingState:
     def measured(self) -> np.ndarray:
         return self.counts > 0
 
+    def rows(self, mask: np.ndarray) -> dict[str, np.ndarray]:
+        """Every representation restricted to the policies in ``mask``."""
+        return {name: matrix[mask] for name, matrix in self.representations.items()}
+
 
 def ranking_inputs(catalog_key: str, labels: list[str], policy_ids: list[str], study: StudyConfig,
                    selection: dict) -> dict:
@@ -118,10 +122,10 @@ def current_ranking(state: SettingState) -> list[dict]:
         return []
     if measured.sum() < 2:
         raise ValueError(f"{int(measured.sum())} measured policies in {state.task}: measure at least 2 to rank")
-    pick = lambda mask: {n: r[mask] for n, r in state.representations.items()}  # noqa: E731
     values = state.means[measured]
-    chosen, ranked = rank_with_intervals(values, state.counts[measured], state.episode_variance, pick(measured),
-                                         pick(new), state.candidates, state.study, state.selection)
+    chosen, ranked = rank_with_intervals(values, state.counts[measured], state.episode_variance,
+                                         state.rows(measured), state.rows(new), state.candidates, state.study,
+                                         state.selection)
     policies = np.array(state.policies, dtype=object)
     return ranking_entries(chosen, ranked, list(policies[measured]), list(policies[new]), values, state.selection.level)
 
@@ -130,10 +134,9 @@ def ranking_representation(state: SettingState) -> str:
     """The representation the ranking uses (chosen among the candidates on the measured policies)."""
     from pi2vec_core.evaluation import RegressionConfig, select_representation
 
-    measured = state.measured
-    return select_representation({n: state.representations[n][measured] for n in state.candidates},
-                                 state.means[measured], state.study.folds, state.study.seed,
-                                 RegressionConfig(alpha=state.study.alpha))
+    measured = state.rows(state.measured)
+    return select_representation({n: measured[n] for n in state.candidates}, state.means[state.measured],
+                                 state.study.folds, state.study.seed, RegressionConfig(alpha=state.study.alpha))
 
 
 def current_recommendation(state: SettingState, selection: SelectionConfig | None = None) -> list[dict]:
