@@ -146,25 +146,33 @@ def calibration_table(settings: list[dict], repeats: int) -> str:
 
 
 def plot(all_curves: dict[str, dict[str, np.ndarray]], path: Path) -> None:
+    """Mean simple regret per method; one colour per kernel, dashed = with the FQE prior."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names = list(all_curves)
-    figure, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), squeeze=False)
+    kernels = list(dict.fromkeys(label.replace(" + FQE prior", "") for c in all_curves.values() for label in c))
+    colours = dict(zip(kernels, plt.get_cmap("tab10").colors))
+    figure, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.4), squeeze=False)
     for axis, name in zip(axes[0], names):
         for label, curve in all_curves[name].items():
-            style = "--" if "FQE" in label else "-"
-            axis.plot(np.arange(1, curve.shape[1] + 1), curve.mean(axis=0), style, label=label, linewidth=1.2)
+            mean = curve.mean(axis=0) if curve.ndim == 2 else curve
+            axis.plot(np.arange(1, len(mean) + 1), mean, "--" if "FQE" in label else "-", linewidth=1.2,
+                      color=colours[label.replace(" + FQE prior", "")], label=label)
         axis.set_title(name, fontsize=9, pad=6)
         axis.set_xlabel("robot evaluations (episodes)", fontsize=8)
         axis.set_ylabel("simple regret", fontsize=8)
         axis.set_xscale("log")
         axis.tick_params(labelsize=7)
-    handles, labels = axes[0][-1].get_legend_handles_labels()
-    figure.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
-    figure.tight_layout(rect=(0, 0.16, 1, 1))
+    handles = {}
+    for axis in axes[0]:
+        for handle, label in zip(*axis.get_legend_handles_labels()):
+            handles.setdefault(label, handle)
+    figure.tight_layout()
+    figure.legend(handles.values(), handles.keys(), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4,
+                  fontsize=7, frameon=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(figure)
@@ -181,7 +189,14 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--episodes", type=int, default=10, help="fresh rollouts per zoo policy")
     parser.add_argument("--out", type=Path, default=Path("docs/active-selection"), help="where the plot and JSON go")
+    parser.add_argument("--replot", action="store_true", help="only redraw the plot from the saved mean curves")
     args = parser.parse_args()
+    stem = "-".join(args.sets)
+    if args.replot:
+        saved = json.loads((args.out / f"curves-{stem}.json").read_text())
+        plot({n: {label: np.array(c) for label, c in curves.items()} for n, curves in saved.items()},
+             args.out / f"regret-{stem}.png")
+        return
 
     started = time.perf_counter()
     settings = [aops_setting(args.aops)] if "aops" in args.sets else []
@@ -199,7 +214,6 @@ def main() -> None:
         print("\n" + regret_table(setting["name"], all_curves[setting["name"]], args.budget))
     print("\nGP interval calibration (3-fold CV × 5 repeats, Matérn-5/2 on standardised representations):\n")
     print(calibration_table(settings, repeats=5))
-    stem = "-".join(args.sets)
     plot(all_curves, args.out / f"regret-{stem}.png")
     (args.out / f"curves-{stem}.json").write_text(json.dumps(
         {name: {label: c.mean(axis=0).round(4).tolist() for label, c in curves.items()}
