@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/active_selection.py [--sets aops metaworld] [--seeds 50] [--budget 50]
                                                [--store bench-store/study] [--episodes 10] [--out DIR]
+                                               [--beta B]   (a fixed UCB width instead of GP-UCB's schedule)
 
 Each "robot evaluation" draws one episode return of the chosen policy (with replacement from
 its recorded episodes); after each, the model is refitted and its pick is the highest
@@ -85,22 +86,23 @@ def episode_returns(store: Path, task: str, zoo: list[tuple], episodes: int) -> 
     return [np.array(known[policy_id]) for policy_id, _, _ in zoo]
 
 
-def methods(setting: dict) -> dict[str, tuple[SelectionMethod, str | None]]:
-    """label -> (method, kernel representation name)."""
-    out = {"random order": (SelectionMethod("random"), None), "independent arms": (SelectionMethod("independent"), None)}
+def methods(setting: dict, beta: float | None = None) -> dict[str, tuple[SelectionMethod, str | None]]:
+    """label -> (method, kernel representation name); ``beta`` None = GP-UCB's schedule."""
+    out = {"random order": (SelectionMethod("random"), None),
+           "independent arms": (SelectionMethod("independent", beta=beta), None)}
     with_prior = setting["ope"] is not None
     if with_prior:
-        out["independent arms + FQE prior"] = (SelectionMethod("independent", ope_prior=True), None)
+        out["independent arms + FQE prior"] = (SelectionMethod("independent", ope_prior=True, beta=beta), None)
     for kernel in setting["kernels"]:
-        out[f"GP, {kernel} kernel"] = (SelectionMethod("gp"), kernel)
+        out[f"GP, {kernel} kernel"] = (SelectionMethod("gp", beta=beta), kernel)
         if with_prior:
-            out[f"GP, {kernel} kernel + FQE prior"] = (SelectionMethod("gp", ope_prior=True), kernel)
+            out[f"GP, {kernel} kernel + FQE prior"] = (SelectionMethod("gp", ope_prior=True, beta=beta), kernel)
     return out
 
 
-def run_setting(setting: dict, seeds: int, budget: int) -> dict[str, np.ndarray]:
+def run_setting(setting: dict, seeds: int, budget: int, beta: float | None = None) -> dict[str, np.ndarray]:
     curves = {}
-    for label, (method, kernel) in methods(setting).items():
+    for label, (method, kernel) in methods(setting, beta).items():
         started = time.perf_counter()
         features = setting["kernels"][kernel] if kernel else None
         curves[label] = np.array([simulate_selection(setting["samples"], method, budget, seed, features,
@@ -189,9 +191,10 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--episodes", type=int, default=10, help="fresh rollouts per zoo policy")
     parser.add_argument("--out", type=Path, default=Path("docs/active-selection"), help="where the plot and JSON go")
+    parser.add_argument("--beta", type=float, default=None, help="fixed UCB width (default: GP-UCB's schedule)")
     parser.add_argument("--replot", action="store_true", help="only redraw the plot from the saved mean curves")
     args = parser.parse_args()
-    stem = "-".join(args.sets)
+    stem = "-".join(args.sets) + ("" if args.beta is None else f"-beta{args.beta:g}")
     if args.replot:
         saved = json.loads((args.out / f"curves-{stem}.json").read_text())
         plot({n: {label: np.array(c) for label, c in curves.items()} for n, curves in saved.items()},
@@ -209,7 +212,7 @@ def main() -> None:
                 settings.append(zoo)
     else:
         print(f"{args.store} holds no catalog: Metaworld zoos skipped (run bench/metaworld_study.py first)")
-    all_curves = {s["name"]: run_setting(s, args.seeds, args.budget) for s in settings}
+    all_curves = {s["name"]: run_setting(s, args.seeds, args.budget, args.beta) for s in settings}
     for setting in settings:
         print("\n" + regret_table(setting["name"], all_curves[setting["name"]], args.budget))
     print("\nGP interval calibration (3-fold CV × 5 repeats, Matérn-5/2 on standardised representations):\n")

@@ -82,6 +82,12 @@ def rank_new_policies(
     Returns:
       (the representation used, [Q] predicted returns).
     """
-    regression = RegressionConfig(alpha=config.alpha)
-    name = select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed, regression)
-    return name, predict_returns(fitted[name], values, new[name], regression)
+    name = ranking_representation(values, fitted, candidates, config)
+    return name, predict_returns(fitted[name], values, new[name], RegressionConfig(alpha=config.alpha))
+
+
+def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray], candidates: tuple[str, ...],
+                           config: StudyConfig) -> str:
+    """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies."""
+    return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
+                                 RegressionConfig(alpha=config.alpha))

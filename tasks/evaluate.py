@@ -8,10 +8,10 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.context import TaskRunContext
 
 from pi2vec_core.encoders import transition_features
-from pi2vec_core.evaluation import METRICS, RegressionConfig, fit_reward_weights, offline_values, select_representation
+from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
-from pi2vec_core.study import StudyConfig, run_study
+from pi2vec_core.study import StudyConfig, ranking_representation, run_study
 from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
@@ -105,8 +105,7 @@ def evaluate(
         ranking = ranking_entries(chosen, ranked, measured, unmeasured, values, selection_config.level)
         predictions += [(r["policy_id"], chosen, r["predicted_return"], False) for r in ranking]
     else:
-        chosen = select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
-                                       RegressionConfig(alpha=config.alpha))
+        chosen = ranking_representation(values, fitted, candidates, config)
     calibrated = None
     if len(measured) >= max(config.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
         # 3 repeats from one optimiser start: ~9 GP fits, about a second (30 fits with restarts took 18 s)
@@ -142,4 +141,3 @@ def recommend(store: str, run_id: str) -> list[dict]:
         create_markdown_artifact(recommendation_markdown(state.task, rows), key=artifact_key(state.task, "next"),
                                  description=f"what to evaluate next, after run {run_id}")
     return rows
-

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pi2vec_core.ranking import RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
-from pi2vec_core.study import StudyConfig
+from pi2vec_core.study import StudyConfig, ranking_representation
 from pi2vec_core.uncertainty import pooled_episode_variance
 from storage.catalog import Catalog
 
@@ -130,19 +130,12 @@ def current_ranking(state: SettingState) -> list[dict]:
     return ranking_entries(chosen, ranked, list(policies[measured]), list(policies[new]), values, state.selection.level)
 
 
-def ranking_representation(state: SettingState) -> str:
-    """The representation the ranking uses (chosen among the candidates on the measured policies)."""
-    from pi2vec_core.evaluation import RegressionConfig, select_representation
-
-    measured = state.rows(state.measured)
-    return select_representation({n: measured[n] for n in state.candidates}, state.means[state.measured],
-                                 state.study.folds, state.study.seed, RegressionConfig(alpha=state.study.alpha))
-
-
 def current_recommendation(state: SettingState, selection: SelectionConfig | None = None) -> list[dict]:
     """The next evaluations (policy name, GP mean and std, score), on the ranking's representation."""
     selection = selection or state.selection
-    name = ranking_representation(state) if state.measured.sum() >= 2 else state.candidates[0]
+    measured = state.measured
+    name = (ranking_representation(state.means[measured], state.rows(measured), state.candidates, state.study)
+            if measured.sum() >= 2 else state.candidates[0])
     picks = next_evaluations(state.representations[name], state.counts, state.means, state.episode_variance,
                              selection, state.fqe, state.study.seed)
     return [{"position": k, "policy_id": state.policies[r.index]["policy_id"], "name": state.policies[r.index]["name"],
