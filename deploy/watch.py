@@ -18,7 +18,8 @@ from storage.files import sha256_file, write_json
 
 EVENT = "pi2vec.checkpoint.landed"
 TEMPORARY_SUFFIXES = (".tmp", ".part", ".partial", ".crdownload")
-PATTERN = "*.pt"
+PATTERN = "*.pt*"  # TorchScript .pt and torch.export .pt2
+CHECKPOINT_SUFFIXES = (".pt", ".pt2")
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,8 @@ class CheckpointWatcher:
         """New, completely written checkpoints since the last scan (announces each content once)."""
         landed, current = [], {}
         for path in sorted(self.directory.glob(self.pattern)):
-            if path.name.startswith(".") or path.name.endswith(TEMPORARY_SUFFIXES) or not path.is_file():
+            if (path.name.startswith(".") or path.name.endswith(TEMPORARY_SUFFIXES) or not path.is_file()
+                    or (self.pattern == PATTERN and path.suffix not in CHECKPOINT_SUFFIXES)):
                 continue
             stat = path.stat()
             signature = (stat.st_size, stat.st_mtime_ns)

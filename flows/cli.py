@@ -95,9 +95,9 @@ def metaworld(
     """Make a small dataset and a 12-policy zoo for one task, and print the zoo's returns."""
     import numpy as np
 
-    from pi2vec_core.collection import DatasetConfig, rollout
+    from pi2vec_core.domains.metaworld.collection import DatasetConfig, rollout
     from pi2vec_core.policies import load_policy
-    from pi2vec_core.zoo import ZooConfig, make_zoo
+    from pi2vec_core.domains.metaworld.zoo import ZooConfig, make_zoo
     from storage.collected_datasets import write_dataset
     from storage.datasets import read_manifest
     from storage.zoo import read_zoo, write_zoo, zoo_directory
@@ -163,7 +163,6 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
     started = time.perf_counter()
     from deploy.server import prefect_api
     from flows.pipeline import pipeline
-    from storage.reports import HEADERS, results_table
 
     phases = {"imports": time.perf_counter() - CLI_LOADED}
     try:
@@ -180,9 +179,30 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
         raise typer.Exit(1) from None
     phases.update(result["stage_seconds"])
     phases["flow run overhead"] = flow_seconds - sum(result["stage_seconds"].values())
-    evaluation = result["evaluation"]
-    typer.echo(f"\nrun {result['run_id']} on {evaluation['setting']}: {len(evaluation['values'])} measured policies, "
-               f"{time.perf_counter() - started:.0f} s\n")
+    elapsed = time.perf_counter() - started
+    for setting, evaluation in result["evaluations"].items():
+        typer.echo(f"\nrun {result['run_ids'][setting]} on {setting}: {len(evaluation['values'])} measured policies, "
+                   f"{elapsed:.0f} s\n")
+        print_evaluation(evaluation)
+        typer.echo(f"report: {result['report_dirs'][setting]}/report.md (and report.html)")
+    for name, note in result["notes"].items():
+        typer.secho(f"note: {name}: {note}", fg=typer.colors.YELLOW)
+    for name, error in result["failures"].items():
+        typer.secho(f"failed: {name}: {error}", fg=typer.colors.RED, err=True)
+    ran = {name: counts.get("Completed", 0) for name, counts in result["task_states"].items()}
+    cached = sum(counts.get("Cached", 0) for counts in result["task_states"].values())
+    typer.echo(f"\ntasks run: {sum(ran.values())}, cache hits: {cached}")
+    typer.echo(f"catalog: {store}/pi2vec.duckdb")
+    if timings:
+        phases["total in this process"] = time.perf_counter() - CLI_LOADED
+        typer.echo("phase seconds: " + json.dumps({k: round(v, 2) for k, v in phases.items()}))
+    return result
+
+
+def print_evaluation(evaluation: dict) -> None:
+    """One setting's metrics table, interval coverage, ranking and recommendation."""
+    from storage.reports import HEADERS, results_table
+
     typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
     for row in results_table(evaluation):
         typer.echo("| " + " | ".join(row) + " |")
@@ -193,16 +213,6 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
     print_ranking(evaluation["ranking"])
     if evaluation.get("recommendation"):
         print_recommendation(evaluation["setting"], evaluation["recommendation"])
-    for name, error in result["failures"].items():
-        typer.secho(f"failed: {name}: {error}", fg=typer.colors.RED, err=True)
-    ran = {name: counts.get("Completed", 0) for name, counts in result["task_states"].items()}
-    cached = sum(counts.get("Cached", 0) for counts in result["task_states"].values())
-    typer.echo(f"\ntasks run: {sum(ran.values())}, cache hits: {cached}")
-    typer.echo(f"report: {result['report_dir']}/report.md (and report.html); catalog: {store}/pi2vec.duckdb")
-    if timings:
-        phases["total in this process"] = time.perf_counter() - CLI_LOADED
-        typer.echo("phase seconds: " + json.dumps({k: round(v, 2) for k, v in phases.items()}))
-    return result
 
 
 def print_ranking(ranking: list[dict]) -> None:
@@ -243,28 +253,79 @@ def run(
 
 @app.command()
 def add(
-    checkpoints: list[Path] = typer.Argument(..., help="TorchScript checkpoint files"),
+    checkpoints: list[Path] = typer.Argument(None, help="checkpoint files (.pt2 torch.export or TorchScript)"),
+    returns: Path = typer.Option(None, "--returns", help="CSV of measured returns: checkpoint,return (one row per "
+                                 "episode; its checkpoints are added too)"),
     config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
     timings: bool = TimingsOption,
 ):
-    """Register checkpoints, run only their branches, and re-rank."""
+    """Register checkpoints (and the returns measured for them), run only their branches, and re-rank."""
     from storage.catalog import Catalog
 
+    checkpoints = list(checkpoints or [])
+    if not checkpoints and returns is None:
+        raise typer.BadParameter("give checkpoint files, or --returns returns.csv", param_hint="CHECKPOINTS")
     config_path, store = checked_config(config), checked_store(store)
+    declared = {}
+    if returns is not None:
+        from storage.returns_csv import read_returns_csv
+
+        try:
+            declared = read_returns_csv(returns)  # checked whole before anything is recorded
+        except (ValueError, FileNotFoundError) as error:
+            raise typer.BadParameter(str(error), param_hint="--returns") from None
     catalog = Catalog(store)
     registered = []
-    for checkpoint in checkpoints:
+    for checkpoint in [*checkpoints, *[c for c in declared if c not in {p.resolve() for p in checkpoints}]]:
         if not checkpoint.is_file():
             typer.secho(f"not added: {checkpoint} does not exist (check the path)", fg=typer.colors.RED, err=True)
             continue
         catalog.register_checkpoint(str(checkpoint.resolve()))
         registered.append(str(checkpoint.resolve()))
+    if declared:
+        from pi2vec_core.policies import policy_identity
+
+        catalog.declare_returns([(policy_identity(c), str(c), values) for c, values in declared.items()], str(returns))
+        typer.echo(f"recorded measured returns of {len(declared)} checkpoint(s) from {returns}")
     if not registered:
         raise typer.Exit(1)
     result = run_and_print(config_path, store, reports, False, [], None, None, timings)
     failed = [n for n in result["failures"] if any(Path(r).stem == n for r in registered)]
     if failed or len(registered) < len(checkpoints):
         raise typer.Exit(1)
+
+
+@app.command(name="import")
+def import_command(
+    kind: str = typer.Argument(..., help="minari | lerobot | parquet (docs/DATA.md)"),
+    source: str = typer.Argument(..., help="dataset directory (or a Minari dataset id)"),
+    name: str = typer.Option(..., "--name", help="the name configs use: [dataset] imported = \"NAME\""),
+    store: Path = StoreOption,
+):
+    """Validate and import an offline dataset into the store (streamed; the same bytes again: a cache hit)."""
+    from storage.importers import import_dataset
+
+    store = checked_store(store)
+    last = [0.0]
+
+    def progress(rows: int, seconds: float) -> None:
+        if seconds - last[0] >= 2.0:  # a line every 2 s: rows so far and the rate
+            last[0] = seconds
+            typer.echo(f"  {rows} rows imported, {rows / max(seconds, 1e-9):.0f} rows/s", err=True)
+
+    started = time.perf_counter()
+    try:
+        result = import_dataset(store, kind, source, name, progress)
+    except (ValueError, FileNotFoundError) as error:
+        typer.secho(f"pi2vec import: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(2) from None
+    spec = result["spec"]
+    cameras = ", ".join(f"{c} {h}x{w}" for c, (h, w) in spec["cameras"].items()) or "none"
+    typer.echo(f"{'already imported' if result['cached'] else 'imported'} {kind} dataset as {name!r}: "
+               f"{result['episodes']} episodes, {result['rows']} rows, state {spec['state_dim']}-d, "
+               f"action {spec['action_dim']}-d, cameras: {cameras}, reward: {'yes' if spec['has_reward'] else 'no'} "
+               f"({time.perf_counter() - started:.1f} s)\n  {result['path']}\n"
+               f"use it with:  [dataset]\n              imported = \"{name}\"")
 
 
 def existing_catalog_or_exit(store: Path | None):
@@ -278,35 +339,44 @@ def existing_catalog_or_exit(store: Path | None):
         raise typer.Exit(1) from None
 
 
-def latest_run_or_exit(catalog) -> str:
-    run_id = catalog.latest_run()
+def latest_run_or_exit(catalog, setting: str | None = None) -> str:
+    run_id = catalog.latest_run(setting)
     if run_id is None:
-        typer.secho("no completed run in this store yet: run `pi2vec run` first", fg=typer.colors.RED, err=True)
+        if setting is not None:
+            known = ", ".join(catalog.settings()) or "none"
+            typer.secho(f"no completed run of setting {setting!r} in this store (settings: {known})",
+                        fg=typer.colors.RED, err=True)
+        else:
+            typer.secho("no completed run in this store yet: run `pi2vec run` first", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
     return run_id
 
 
-def current_state_or_exit(store: Path | None):
-    """The latest run's setting with the measurements on record now; exit 1 with a message if none."""
+def current_state_or_exit(store: Path | None, setting: str | None = None):
+    """The setting's latest run (default: the latest run) with the measurements on record now; exit 1 if none."""
     from tasks.ranking import load_state
 
     catalog = existing_catalog_or_exit(store)
     try:
-        return catalog, load_state(catalog, latest_run_or_exit(catalog))
+        return catalog, load_state(catalog, latest_run_or_exit(catalog, setting))
     except ValueError as error:
         typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
 
 
+SettingOption = typer.Option(None, "--setting", help="which setting (default: the latest run's); camera-input "
+                             "policies are ranked in <dataset>@<cameras>")
+
+
 @app.command()
-def rank(store: Path = StoreOption):
+def rank(store: Path = StoreOption, setting: str = SettingOption):
     """Predicted returns of the unmeasured checkpoints, best first, with GP intervals and nearest measured policies.
 
     Uses the measurements on record now (`pi2vec measure` included) and the latest run's Ψ.
     """
     from tasks.ranking import current_ranking
 
-    _, state = current_state_or_exit(store)
+    _, state = current_state_or_exit(store, setting)
     try:
         ranking = current_ranking(state)
     except ValueError as error:
@@ -341,9 +411,9 @@ def recommend_and_record(catalog, state, budget: int | None, rule: str | None, p
 
 @app.command(name="next")
 def next_evaluations(store: Path = StoreOption, budget: int = BudgetOption, rule: str = RuleOption,
-                     prior: str = PriorOption):
+                     prior: str = PriorOption, setting: str = SettingOption):
     """Which checkpoints to evaluate on the robot next (GP over Ψ; recorded in DuckDB recommendations)."""
-    catalog, state = current_state_or_exit(store)
+    catalog, state = current_state_or_exit(store, setting)
     print_recommendation(state.task, recommend_and_record(catalog, state, budget, rule, prior))
 
 
@@ -352,18 +422,21 @@ def measure(
     checkpoint: str = typer.Argument(..., help="checkpoint path, or a policy name of the latest run"),
     returns: list[float] = typer.Argument(..., help="episode returns measured on the robot"),
     store: Path = StoreOption, budget: int = BudgetOption, rule: str = RuleOption, prior: str = PriorOption,
+    setting: str = SettingOption,
 ):
     """Record episode returns of one checkpoint, then re-rank and recommend (no ψ is retrained)."""
     import math
 
-    catalog, state = current_state_or_exit(store)
+    catalog, state = current_state_or_exit(store, setting)
     bad = [r for r in returns if not math.isfinite(r)]
     if bad:
         raise typer.BadParameter(f"returns must be finite numbers, got {bad}", param_hint="RETURNS")
+    if setting is None:  # the checkpoint's own setting, when it is not the latest run's
+        state = setting_of_checkpoint(catalog, checkpoint, state)
     policy_id = resolve_policy(checkpoint, state)
     mean, episodes = catalog.record_episodes(policy_id, state.task, returns)
     typer.echo(f"{checkpoint}: recorded {len(returns)} episode(s); measured return now {mean:.1f} over {episodes}")
-    _, state = current_state_or_exit(store)
+    _, state = current_state_or_exit(store, state.task)
     from tasks.ranking import current_ranking
 
     try:
@@ -371,6 +444,26 @@ def measure(
     except ValueError as error:  # fewer than two measured policies: nothing to regress on yet
         typer.echo(f"not ranked yet: {error}")
     print_recommendation(state.task, recommend_and_record(catalog, state, budget, rule, prior))
+
+
+def setting_of_checkpoint(catalog, checkpoint: str, state):
+    """The latest run's state of the setting that holds ``checkpoint`` (by path or name); ``state`` if none does."""
+    from tasks.ranking import load_state
+
+    path = Path(checkpoint)
+    if path.is_file():
+        from pi2vec_core.policies import policy_identity
+
+        rows = catalog.query("select task from policies where policy_id = ?", [policy_identity(str(path))])
+    else:
+        rows = catalog.query("select task from policies where name = ?", [checkpoint])
+    settings = {row[0] for row in rows}
+    if state.task in settings or not settings:
+        return state
+    for setting in catalog.settings():
+        if setting in settings:
+            return load_state(catalog, catalog.latest_run(setting))
+    return state
 
 
 def resolve_policy(checkpoint: str, state) -> str:
@@ -468,7 +561,7 @@ def serve(
 
 @app.command()
 def watch(
-    directory: Path = typer.Argument(..., help="directory where new checkpoints (*.pt) land"),
+    directory: Path = typer.Argument(..., help="directory where new checkpoints (*.pt, *.pt2) land"),
     store: Path = StoreOption,
     interval: float = typer.Option(0.5, min=0.1, help="seconds between scans (a file counts once two scans agree)"),
     duration: float = typer.Option(None, help="stop after N seconds (default: run until Ctrl-C)"),

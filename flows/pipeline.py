@@ -14,7 +14,9 @@ Each stage's wall time is returned (``stage_seconds``) and kept in DuckDB ``runs
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
+import re
 import secrets
 import time
 from collections import Counter, defaultdict
@@ -27,12 +29,12 @@ from prefect.futures import PrefectFuture
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from pi2vec_core.pipeline_config import PipelineConfig, encoder_label, load_config
-from pi2vec_core.policies import policy_identity
+from pi2vec_core.domains import camera_of, setting_name
+from pi2vec_core.policies import declared_inputs, is_expert_spec, policy_identity, read_sidecar
 from storage.catalog import Catalog
 from storage.files import ensure_store, sha256_json, store_lock
-from storage.zoo import read_sidecar
 from tasks.common import in_store
-from tasks.data import build_zoo, collect_dataset, measure_return, verify
+from tasks.data import build_zoo, collect_dataset, measure_return, open_imported, verify
 from tasks.evaluate import evaluate, recommend
 from tasks.features import STATE_VIEW, encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
@@ -108,28 +110,64 @@ def training_task_runner(dask_address: str | None = None, dask_workers: int | No
 
 
 @flow(name="domain", validate_parameters=False)
-def domain_stage(store: str, config: PipelineConfig, refresh: bool) -> tuple:
+def domain_stage(store: str, config: PipelineConfig, refresh: bool, declared: dict[str, list[float]]) -> tuple:
+    """The dataset (collected, or imported) and the policies: the zoo's members and the checkpoints,
+    each with the setting it is ranked in (``declared``: policy_id -> returns from a returns CSV)."""
     ledger = Ledger()
-    dataset = submit(ledger, collect_dataset, store, refresh, store=store, dataset=config.dataset.to_dict())
-    zoo = submit(ledger, build_zoo, store, refresh, store=store, zoo=config.zoo.to_dict())
-    results = ledger.settle({"dataset": dataset, "zoo": zoo})
+    if config.imported is not None:
+        futures = {"dataset": submit_uncached(open_imported, store=store, name=config.imported,
+                                              cameras=list(config.dataset.cameras))}
+    else:
+        futures = {"dataset": submit(ledger, collect_dataset, store, refresh, store=store,
+                                     dataset=config.dataset.to_dict())}
+        if config.zoo is not None:
+            futures["zoo"] = submit(ledger, build_zoo, store, refresh, store=store, zoo=config.zoo.to_dict())
+    results = ledger.settle(futures)
     for key, value in results.items():
         if isinstance(value, Exception):
             raise value
-    verified = submit_uncached(verify, dataset_path=results["dataset"]["path"])
-    checked = ledger.settle({"verify": verified})["verify"]
-    if isinstance(checked, Exception):
-        raise checked
-    members = [{**m, "kind": m["metadata"].get("kind", "zoo"), "measure": True} for m in results["zoo"]]
+    dataset = results["dataset"]
+    if config.imported is None:
+        checked = ledger.settle({"verify": submit_uncached(verify, dataset_path=dataset["path"])})["verify"]
+        if isinstance(checked, Exception):
+            raise checked
+    members = [{**m, "kind": m["metadata"].get("kind", "zoo"), "measure": True, "setting": config.setting}
+               for m in results.get("zoo", [])]
     for checkpoint in config.checkpoints:
-        is_spec = checkpoint.startswith("expert:")
-        try:
-            metadata = {} if is_spec else read_sidecar(checkpoint)
-        except ValueError as error:
-            metadata = {"sidecar_error": str(error)}
-        members.append({"name": checkpoint if is_spec else Path(checkpoint).stem, "reference": checkpoint,
-                        "metadata": metadata, "kind": "checkpoint", "measure": False})
-    return results["dataset"], members, ledger.summary()
+        members.append(checkpoint_member(checkpoint, config.setting, declared))
+    return dataset, members, ledger.summary()
+
+
+def checkpoint_member(checkpoint: str, base_setting: str, declared: dict[str, list[float]]) -> dict:
+    """A checkpoint as a policy of the run: its sidecar, the setting of the cameras it declares, its
+    declared returns. A bad sidecar is kept as the policy's error (it fails alone, later)."""
+    is_spec = is_expert_spec(checkpoint)
+    metadata, cameras = {}, ()
+    try:
+        if not is_spec:
+            metadata = read_sidecar(checkpoint)
+            declared_shapes = declared_inputs(metadata, str(Path(checkpoint).with_suffix(".json")))
+            cameras = tuple(sorted(c for c in map(camera_of, declared_shapes[0] if declared_shapes else ()) if c))
+    except ValueError as error:
+        metadata = {"sidecar_error": str(error)}
+    with contextlib.suppress(FileNotFoundError, ValueError):
+        returns = declared.get(policy_identity(checkpoint))
+        if returns:
+            metadata = {**metadata, "declared_returns": returns}
+    return {"name": checkpoint if is_spec else Path(checkpoint).stem, "reference": checkpoint, "metadata": metadata,
+            "kind": "checkpoint", "measure": False, "setting": setting_name(base_setting, cameras)}
+
+
+def known_measurement(policy: dict, measured: dict | None) -> dict | None:
+    """A policy's measurement: its rollouts, else the returns declared in a CSV, else its sidecar's mean."""
+    if measured is not None:
+        return measured
+    returns = policy["metadata"].get("declared_returns")
+    if returns:
+        return {"mean_return": sum(returns) / len(returns), "episode_returns": returns, "source": "declared"}
+    if "measured_return" in policy["metadata"]:
+        return {"mean_return": float(policy["metadata"]["measured_return"])}
+    return None
 
 
 @flow(name="policies", validate_parameters=False)
@@ -144,11 +182,10 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
         except (FileNotFoundError, ValueError) as error:
             failures[member["name"]] = str(error)
             continue
-        policies.append({**member, "policy_id": policy_id, "task": config.zoo.task})
-    registered = ledger.settle({"register": submit_uncached(register_policies, store=store, env_task=config.zoo.task,
-                                                            policies=policies)})["register"]
-    if isinstance(registered, Exception):
-        raise registered
+        policies.append({**member, "policy_id": policy_id, "task": member["setting"]})
+    registered = ledger.settle({"register": submit_uncached(register_policies, store=store, policies=policies)})
+    if isinstance(registered["register"], Exception):
+        raise registered["register"]
     gt = config.ground_truth
     measures = {
         p["policy_id"]: submit(ledger, measure_return, store, refresh, reference=p["reference"], policy_id=p["policy_id"],
@@ -167,21 +204,38 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
         pid = policy["policy_id"]
         error = acted[pid] if isinstance(acted[pid], Exception) else measured.get(pid) if isinstance(measured.get(pid), Exception) else None
         error = error or policy["metadata"].get("sidecar_error")
-        measurement = measured.get(pid) if not isinstance(measured.get(pid), Exception) else None
-        if measurement is None and isinstance(policy["metadata"].get("measured_return"), (int, float)):
-            measurement = {"mean_return": float(policy["metadata"]["measured_return"])}  # from the sidecar
-        outcomes.append({"policy_id": pid, "measurement": measurement, "error": None if error is None else str(error)})
+        measurement = known_measurement(policy, None if isinstance(measured.get(pid), Exception) else measured.get(pid))
+        outcomes.append({"policy_id": pid, "task": policy["task"], "measurement": measurement,
+                         "error": None if error is None else str(error)})
         if error is not None:
             failures[policy["name"]] = str(error)
             continue
         ready.append(policy)
-    recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, env_task=config.zoo.task,
-                                                        outcomes=outcomes)})["record"]
+    recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, outcomes=outcomes)})["record"]
     if isinstance(recorded, Exception):
         raise recorded
     for policy in ready:  # the catalog's value: episodes recorded with `pi2vec measure` count too
-        policy["measured_return"] = recorded.get(policy["policy_id"])
+        policy["measured_return"] = recorded[policy["task"]].get(policy["policy_id"])
     return ready, {p["policy_id"]: acted[p["policy_id"]] for p in ready}, failures, ledger.summary()
+
+
+def rankable_settings(policies: list[dict], folds: int) -> tuple[dict[str, list[dict]], dict[str, str]]:
+    """Policies grouped by setting, keeping the settings with enough measured policies to cross-validate;
+    and a message for each setting left out."""
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for policy in policies:
+        groups[policy["task"]].append(policy)
+    kept, left_out = {}, {}
+    for setting, group in groups.items():
+        count = sum(p["measured_return"] is not None for p in group)
+        if count < folds:
+            left_out[f"setting {setting}"] = (
+                f"{count} measured of {len(group)} policies, and evaluation.folds = {folds} needs at least {folds}: "
+                "give measured returns (a sidecar's measured_return, `pi2vec add --returns returns.csv`, "
+                "`pi2vec measure`) or lower evaluation.folds")
+        else:
+            kept[setting] = group
+    return kept, left_out
 
 
 @flow(name="features", validate_parameters=False)
@@ -191,7 +245,7 @@ def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: b
     views = {}
     for encoder in config.encoders:
         label = encoder_label(encoder)
-        for view in ((STATE_VIEW,) if encoder.name == "state" else config.dataset.cameras):
+        for view in ((STATE_VIEW,) if encoder.name == "state" else dataset["cameras"]):
             views[(label, view)] = submit(ledger, encode_view, store, refresh, store=store, dataset_path=dataset["path"],
                                           dataset_sha=dataset["sha"], encoder=encoder.to_dict(), view=view)
     encoded = ledger.settle(views)
@@ -266,33 +320,52 @@ def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: l
 
 
 @flow(name="evaluation", validate_parameters=False)
-def evaluation_stage(store: str, run_id: str, config: PipelineConfig, dataset: dict, policies: list[dict],
-                     features: dict[str, dict]) -> tuple:
+def evaluation_stage(store: str, runs: dict[str, str], config: PipelineConfig, dataset: dict,
+                     groups: dict[str, list[dict]], features: dict[str, dict]) -> tuple:
+    """Per setting (``runs``: setting -> its run id; ``groups``: setting -> its policies): metrics, the
+    ranking with intervals, what to evaluate next. Returns setting -> result, or the setting's exception."""
     ledger = Ledger()
     labels = {f"{label}/{variant}": phi for label, phi in features.items() for variant in config.features.variants}
-    summary = [{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]} for p in policies]
-    evaluation_future = submit_uncached(evaluate, store=store, run_id=run_id, setting=config.zoo.task, dataset=dataset,
-                                        catalog_key=config.evaluation.catalog_key(dataset["key"]),
-                                        policies=summary, features=labels, evaluation=vars(config.evaluation),
-                                        gamma=config.successor.gamma, selection=config.selection.to_dict())
-    result = ledger.settle({"evaluation": evaluation_future})["evaluation"]
-    if isinstance(result, Exception):
-        raise result
-    recommendation = ledger.settle({"recommend": submit_uncached(recommend, store=store, run_id=run_id)})["recommend"]
-    if isinstance(recommendation, Exception):
-        raise recommendation
-    return {**result, "recommendation": recommendation}, ledger.summary()
+    futures = {
+        setting: submit_uncached(
+            evaluate, store=store, run_id=runs[setting], setting=setting, dataset=dataset,
+            catalog_key=config.evaluation.catalog_key(dataset["key"]),
+            policies=[{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]}
+                      for p in group],
+            features=labels, evaluation=vars(config.evaluation), gamma=config.successor.gamma,
+            selection=config.selection.to_dict())
+        for setting, group in groups.items()}
+    results = ledger.settle(futures)
+    evaluated = {s: r for s, r in results.items() if not isinstance(r, Exception)}
+    recommended = ledger.settle({s: submit_uncached(recommend, store=store, run_id=runs[s]) for s in evaluated})
+    out = {}
+    for setting, result in results.items():
+        recommendation = recommended.get(setting)
+        if isinstance(result, Exception) or isinstance(recommendation, Exception):
+            out[setting] = result if isinstance(result, Exception) else recommendation
+        else:
+            out[setting] = {**result, "recommendation": recommendation}
+    return out, ledger.summary()
 
 
 @flow(name="report", validate_parameters=False)
-def report_stage(reports_root: str, run_id: str, evaluation: dict, failures: dict[str, str]) -> tuple:
+def report_stage(reports_root: str, runs: dict[str, str], evaluations: dict[str, dict], failures: dict[str, str]) -> tuple:
+    """One report per evaluated setting (reports/<run id>/)."""
     ledger = Ledger()
-    report_future = submit_uncached(report, reports_root=reports_root, run_id=run_id,
-                                    evaluation={**evaluation, "failures": failures})
-    directory = ledger.settle({"report": report_future})["report"]
-    if isinstance(directory, Exception):
-        raise directory
-    return directory, ledger.summary()
+    futures = {setting: submit_uncached(report, reports_root=reports_root, run_id=runs[setting],
+                                        evaluation={**evaluation, "failures": failures})
+               for setting, evaluation in evaluations.items()}
+    directories = ledger.settle(futures)
+    for directory in directories.values():
+        if isinstance(directory, Exception):
+            raise directory
+    return directories, ledger.summary()
+
+
+def setting_run_ids(run_id: str, settings: list[str], primary: str) -> dict[str, str]:
+    """The run id of each setting: ``run_id`` for the primary one, ``<run_id>~<cameras>`` for the others."""
+    return {s: run_id if s == primary else f"{run_id}~{re.sub(r'[^A-Za-z0-9+_.-]+', '-', s.partition('@')[2] or s)}"
+            for s in settings}
 
 
 class StageClock:
@@ -332,16 +405,29 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
     checkpoints = tuple(dict.fromkeys([*config.checkpoints, *registered, *(extra_checkpoints or [])]))
     config = PipelineConfig(**{**vars(config), "checkpoints": checkpoints})
     run_id = run_id or new_run_id()
-    catalog.start_run(run_id, {"config_path": config_path, "config_sha": sha256_json(config.to_dict())},
-                      config.zoo.task)
+    run_config = {"config_path": config_path, "config_sha": sha256_json(config.to_dict())}
+    catalog.start_run(run_id, run_config, config.setting)
     ledger, clock = Ledger(), StageClock()
+    runs, directories, notes = {config.setting: run_id}, {}, {}
     try:
         with clock("domain"):
-            dataset, members, states = domain_stage(store, config, refresh)
+            dataset, members, states = domain_stage(store, config, refresh, catalog.declared_returns())
         ledger.merge(states)
+        config, notes = effective_config(config, dataset)
         with clock("policies"):
             policies, actions, failures, states = policies_stage(store, config, dataset, members, refresh)
         ledger.merge(states)
+        groups, left_out = rankable_settings(policies, config.evaluation.folds)
+        failures.update(left_out)
+        if not groups:
+            raise ValueError("no setting can be ranked: " + "; ".join(f"{k}: {v}" for k, v in left_out.items()))
+        policies = [p for group in groups.values() for p in group]
+        primary = config.setting if config.setting in groups else max(groups, key=lambda s: (len(groups[s]), s))
+        runs = setting_run_ids(run_id, sorted(groups), primary)
+        catalog.set_run_setting(run_id, primary)
+        for setting, sub_run in runs.items():
+            if sub_run != run_id:
+                catalog.start_run(sub_run, {**run_config, "part_of": run_id}, setting)
         with clock("features"):
             features, encoder_failures, states = features_stage(store, config, dataset, refresh)
         failures.update(encoder_failures)
@@ -351,23 +437,55 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
             trained, states = training_stage.with_options(task_runner=runner)(
                 store, config, dataset, policies, actions, features, refresh)
         ledger.merge(states)
-        for policy in list(policies):
-            error = trained[policy["policy_id"]]["error"]
-            if error is not None:
-                failures[policy["name"]] = error
-                catalog.mark_failed(policy["policy_id"], config.zoo.task, error)
-                policies.remove(policy)
+        for setting, group in groups.items():
+            for policy in list(group):
+                error = trained[policy["policy_id"]]["error"]
+                if error is not None:
+                    failures[policy["name"]] = error
+                    catalog.mark_failed(policy["policy_id"], setting, error)
+                    group.remove(policy)
+        policies = [p for group in groups.values() for p in group]
         with clock("catalog"):
             ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained))
         with clock("evaluation"):
-            evaluation, states = evaluation_stage(store, run_id, config, dataset, policies, features)
+            results, states = evaluation_stage(store, runs, config, dataset, groups, features)
         ledger.merge(states)
+        order = sorted(results, key=lambda s: (s != primary, s))  # the primary setting first
+        evaluations = {s: results[s] for s in order if not isinstance(results[s], Exception)}
+        for setting, result in results.items():
+            if isinstance(result, Exception):
+                failures[f"setting {setting}"] = str(result)
+        if not evaluations:
+            raise next(iter(results.values()))
         with clock("report"):
-            directory, states = report_stage(reports_root, run_id, evaluation, failures)
+            directories, states = report_stage(reports_root, runs, evaluations, failures)
         ledger.merge(states)
     except BaseException:
-        catalog.finish_run(run_id, "failed", None, ledger.summary(), clock.seconds)
+        for sub_run in runs.values():
+            catalog.finish_run(sub_run, "failed", None, ledger.summary(), clock.seconds)
         raise
-    catalog.finish_run(run_id, "completed", str(directory), ledger.summary(), clock.seconds)
-    return {"run_id": run_id, "report_dir": str(directory), "evaluation": evaluation, "failures": failures,
-            "task_states": ledger.summary(), "dataset": dataset, "stage_seconds": clock.seconds}
+    for setting, sub_run in runs.items():
+        catalog.finish_run(sub_run, "completed" if setting in directories else "failed",
+                           str(directories[setting]) if setting in directories else None, ledger.summary(),
+                           clock.seconds)
+    primary = next(s for s, r in runs.items() if r == run_id)
+    main = primary if primary in evaluations else next(iter(evaluations))
+    return {"run_id": runs[main], "report_dir": str(directories[main]), "evaluation": evaluations[main],
+            "evaluations": evaluations, "run_ids": runs, "report_dirs": {s: str(d) for s, d in directories.items()},
+            "failures": failures, "notes": notes, "task_states": ledger.summary(), "dataset": dataset, "stage_seconds": clock.seconds}
+
+
+def effective_config(config: PipelineConfig, dataset: dict) -> tuple[PipelineConfig, dict[str, str]]:
+    """The config as this dataset allows it: no reward column turns FQE and the fully-offline estimate
+    off (with a note); an image encoder on a dataset without cameras is an error."""
+    notes = {}
+    if not dataset["cameras"]:
+        needing = [encoder_label(e) for e in config.encoders if e.name != "state"]
+        if needing:
+            raise ValueError(f"encoder(s) {needing} need images, and the dataset at {dataset['path']} has no cameras: "
+                             "list only name = \"state\" in [[encoders]], or import a dataset with cameras")
+    if not dataset["spec"]["has_reward"] and (config.evaluation.fqe or config.evaluation.offline):
+        notes["FQE and fully offline"] = (f"off: the dataset at {dataset['path']} has no reward column "
+                                          "(set evaluation.fqe = false and evaluation.offline = false to silence this)")
+        config = dataclasses.replace(config, evaluation=dataclasses.replace(config.evaluation, fqe=False, offline=False))
+    return config, notes

@@ -1,7 +1,9 @@
 """The pipeline's configuration: one TOML file parsed once, validated with messages naming the key.
 
-    [dataset]     DatasetConfig fields
-    [zoo]         ZooConfig fields (bc_runs as [[zoo.bc_runs]] tables); task defaults to the first dataset task
+    [dataset]     DatasetConfig fields (Metaworld, collected), or ``imported = "<name>"`` (+ optional
+                  ``cameras``) for a dataset brought in with ``pi2vec import``
+    [zoo]         ZooConfig fields (bc_runs as [[zoo.bc_runs]] tables); task defaults to the first dataset
+                  task; ``enabled = false`` (or an imported dataset) leaves the built-in zoo out
     [ground_truth] episodes, seed, max_episode_steps
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
@@ -18,11 +20,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
-from pi2vec_core.collection import DatasetConfig
+from pi2vec_core.domains.metaworld.collection import DatasetConfig
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.successor import SFConfig
-from pi2vec_core.zoo import BCRun, ZooConfig
+from pi2vec_core.domains.metaworld.zoo import BCRun, ZooConfig
+
+
+@dataclass(frozen=True)
+class ImportedDatasetConfig:
+    """A dataset imported with ``pi2vec import ... --name <imported>`` (no simulator, no built-in zoo).
+
+    Attributes:
+      imported: the name given at import.
+      cameras: the views the image encoders see (empty: every camera the dataset has).
+    """
+
+    imported: str
+    cameras: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.imported:
+            raise ValueError("dataset.imported is empty: give the name used with `pi2vec import --name`")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
@@ -99,8 +121,11 @@ class EvaluationConfig:
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    dataset: DatasetConfig
-    zoo: ZooConfig
+    """The whole run. ``zoo`` is None when the built-in zoo is off; ``setting`` names the
+    (dataset, task) the policies are ranked in (camera-input policies get a setting per camera set)."""
+
+    dataset: DatasetConfig | ImportedDatasetConfig
+    zoo: ZooConfig | None
     ground_truth: GroundTruthConfig
     encoders: tuple[EncoderConfig, ...]
     features: FeatureStageConfig
@@ -115,13 +140,30 @@ class PipelineConfig:
         labels = [encoder_label(e) for e in self.encoders]
         if len(set(labels)) != len(labels):
             raise ValueError(f"[[encoders]] lists the same encoder twice: {labels}")
-        if self.zoo.size < self.evaluation.folds:
+        if self.zoo is None and not self.checkpoints and self.imported is None:
+            raise ValueError("[zoo] enabled = false and no checkpoints listed: there is nothing to rank; list "
+                             "checkpoints = [...] or add them with `pi2vec add`")
+        if self.zoo is not None and not self.checkpoints and self.zoo.size < self.evaluation.folds:
             raise ValueError(
                 f"evaluation.folds={self.evaluation.folds} exceeds the zoo's {self.zoo.size} measured policies: lower folds"
             )
+        # with checkpoints, measured returns may come from sidecars, a returns CSV or `pi2vec measure`:
+        # the pipeline counts them per setting before anything trains
         for encoder in self.encoders:
-            if encoder.name != "state" and not self.dataset.cameras:
+            if encoder.name != "state" and self.imported is None and not self.dataset.cameras:
                 raise ValueError(f"encoder {encoder.name!r} needs images: set dataset.cameras")
+
+    @property
+    def imported(self) -> str | None:
+        """The imported dataset's name, or None for a collected (Metaworld) dataset."""
+        return self.dataset.imported if isinstance(self.dataset, ImportedDatasetConfig) else None
+
+    @property
+    def setting(self) -> str:
+        """The base setting: the Metaworld task, or the imported dataset's name."""
+        if self.imported is not None:
+            return self.imported
+        return self.zoo.task if self.zoo is not None else self.dataset.tasks[0]
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -185,10 +227,21 @@ def parse_config(values: dict) -> PipelineConfig:
     unknown = sorted(set(values) - set(SECTIONS))
     if unknown:
         raise ValueError(f"unknown section(s) {unknown}; known sections: {list(SECTIONS)}")
-    dataset = _build(DatasetConfig, values.get("dataset", {}), "dataset")
+    dataset_values = values.get("dataset", {})
     zoo_values = dict(values.get("zoo", {}))
-    zoo_values.setdefault("task", dataset.tasks[0])
-    zoo = _build(ZooConfig, zoo_values, "zoo")
+    zoo_enabled = zoo_values.pop("enabled", True)
+    if not isinstance(zoo_enabled, bool):
+        raise ValueError(f"zoo.enabled must be true or false, got {zoo_enabled!r}")
+    if isinstance(dataset_values, dict) and "imported" in dataset_values:
+        dataset = _build(ImportedDatasetConfig, dataset_values, "dataset")
+        if zoo_values and zoo_enabled:
+            raise ValueError("[zoo] trains Metaworld policies and needs a collected Metaworld dataset; with "
+                             "dataset.imported, remove [zoo] (or set enabled = false) and list your checkpoints")
+        zoo = None
+    else:
+        dataset = _build(DatasetConfig, dataset_values, "dataset")
+        zoo_values.setdefault("task", dataset.tasks[0])
+        zoo = _build(ZooConfig, zoo_values, "zoo") if zoo_enabled else None
     encoders_values = values.get("encoders", [{"name": "state"}])
     if not isinstance(encoders_values, list):
         raise ValueError("encoders must be an array of tables: [[encoders]] name = \"state\"")

@@ -1,32 +1,40 @@
-"""Black-box policies: TorchScript checkpoints and scripted Metaworld experts.
+"""Black-box policies: checkpoint files (torch.export ``.pt2`` or TorchScript) and scripted experts.
 
-A policy maps float32 observations ``[B, 39]`` to actions ``[B, 4]`` in [-1, 1]. Its
-identity is the sha256 of its bytes (TorchScript) or of its spec string (expert), never its
-file name. Loading validates a checkpoint on a probe batch, so a broken file fails at load
-with a message naming it, not halfway through a run.
+Two input forms:
+- state-only shorthand: ``forward(state)`` takes float32 ``[B, D]`` and returns ``[B, A]``;
+- declared inputs: a sidecar ``NAME.json`` beside ``NAME.pt2`` says which inputs ``forward``
+  takes, with LeRobot's feature names, e.g. ``{"inputs": {"observation.state": [4],
+  "observation.images.corner": [3, 64, 64]}, "image_range": [0.0, 1.0]}``; ``forward`` then
+  takes a ``Dict[str, Tensor]`` with those keys (images float32 ``[B, 3, H, W]`` in image_range).
+Every policy answers ``act_on(batch)``: ``batch`` maps input names to dataset arrays (state
+float32 [B, D], frames uint8 [B, H, W, 3] at the dataset's size, resized here to the declared one).
 
-Expert spec strings: ``expert:<task>`` or ``expert:<task>?noise=<σ>&seed=<n>``. The noise is
-Gaussian, clipped to [-1, 1], and a deterministic function of (seed, observation): the same
-state always gets the same action, so acting on a dataset is reproducible and cacheable.
+A policy's identity is the sha256 of its bytes (checkpoint) or of its spec string (expert), never
+its file name. Loading validates a checkpoint on a probe batch (drawn from the dataset when the
+caller has one), so a broken or mismatched file fails at load with a message naming it.
 """
 
 from __future__ import annotations
 
 import hashlib
 import io
-from dataclasses import dataclass
+import json
+import math
+import threading
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Protocol, runtime_checkable
-from urllib.parse import parse_qsl
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from pi2vec_core.envs import ACTION_DIM, OBSERVATION_DIM, check_task, scripted_expert
+from pi2vec_core.domains import IMAGE_PREFIX, STATE_INPUT, camera_of
 
 EXPERT_PREFIX = "expert:"
 ACTION_TOLERANCE = 1e-4
 PROBE_BATCH = 8
+METAWORLD_OBSERVATION_DIM, METAWORLD_ACTION_DIM = 39, 4  # the shorthand's sizes when no dataset is given
 
 
 class PolicyLoadError(ValueError):
@@ -37,42 +45,177 @@ class PolicyLoadError(ValueError):
 class Policy(Protocol):
     name: str
     identity: str
+    inputs: dict[str, tuple[int, ...] | None]  # declared input name -> shape (None: any size)
 
-    def act(self, observations: np.ndarray) -> np.ndarray:
-        """[B, 39] float32 observations -> [B, 4] float32 actions in [-1, 1]."""
+    def act_on(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Input name -> [B, ...] arrays -> [B, A] float32 actions."""
         ...
 
 
-def probe_observations(observation_dim: int = OBSERVATION_DIM) -> np.ndarray:
-    """A fixed batch of plausible observations used to validate checkpoints."""
+def probe_observations(observation_dim: int = METAWORLD_OBSERVATION_DIM) -> np.ndarray:
+    """A fixed batch of plausible state vectors (Metaworld's 39-d by default)."""
     rng = np.random.default_rng(0)
     return rng.uniform(-0.5, 1.0, size=(PROBE_BATCH, observation_dim)).astype(np.float32)
 
 
-class TorchScriptPolicy:
-    """A policy saved with ``torch.jit.script(module).save(path)``."""
+def read_sidecar(checkpoint: str | Path) -> dict:
+    """The JSON beside a checkpoint (``model.pt2`` -> ``model.json``), validated; {} when there is none.
 
-    def __init__(self, path: Path, module: torch.jit.ScriptModule, identity: str):
-        self.path = path
-        self.name = path.stem
-        self.module = module.eval()
-        self.identity = identity
+    Raises ValueError naming the sidecar and the field: not JSON, not an object, a measured_return
+    that is not a finite number, malformed inputs or image_range.
+    """
+    sidecar = Path(checkpoint).with_suffix(".json")
+    if not sidecar.is_file():
+        return {}
+    try:
+        values = json.loads(sidecar.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"sidecar {sidecar} is not valid JSON ({error}); fix or remove it") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"sidecar {sidecar} must hold a JSON object")
+    if "measured_return" in values:
+        value = values["measured_return"]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"sidecar {sidecar}: field 'measured_return' is {value!r}, not a finite number; "
+                             "write the mean return as a number, or remove the field if the policy is unmeasured")
+    if "inputs" in values:
+        declared_inputs(values, str(sidecar))
+    return values
+
+
+def declared_inputs(sidecar: dict, label: str) -> tuple[dict[str, tuple[int, ...]], tuple[float, float]] | None:
+    """(input name -> shape, image_range) declared by a sidecar, or None for the state-only shorthand."""
+    if "inputs" not in sidecar:
+        return None
+    inputs = sidecar["inputs"]
+    if not isinstance(inputs, dict) or not inputs:
+        raise ValueError(f"{label}: field 'inputs' must map input names to shapes, e.g. "
+                         '{"observation.state": [4], "observation.images.corner": [3, 64, 64]}')
+    shapes = {}
+    for name, shape in inputs.items():
+        if not (isinstance(shape, list) and shape and all(isinstance(s, int) and s > 0 for s in shape)):
+            raise ValueError(f"{label}: inputs[{name!r}] = {shape!r} must be a list of positive sizes")
+        if name == STATE_INPUT:
+            if len(shape) != 1:
+                raise ValueError(f"{label}: inputs[{name!r}] = {shape} must be [D]")
+        elif name.startswith(IMAGE_PREFIX) and camera_of(name):
+            if len(shape) != 3 or shape[0] != 3:
+                raise ValueError(f"{label}: inputs[{name!r}] = {shape} must be [3, H, W] (RGB, channel-first)")
+        else:
+            raise ValueError(f"{label}: unknown input {name!r}; use {STATE_INPUT!r} or '{IMAGE_PREFIX}<camera>'")
+        shapes[name] = tuple(shape)
+    image_range = sidecar.get("image_range", [0.0, 1.0])
+    if not (isinstance(image_range, list) and len(image_range) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in image_range)
+            and image_range[0] < image_range[1]):
+        raise ValueError(f"{label}: field 'image_range' = {image_range!r} must be [low, high] with low < high")
+    return shapes, (float(image_range[0]), float(image_range[1]))
+
+
+def images_to_tensor(frames: np.ndarray, shape: tuple[int, ...], image_range: tuple[float, float]) -> torch.Tensor:
+    """uint8 [B, H, W, 3] -> float32 [B, 3, h, w] in image_range, resized (bilinear, antialiased) to ``shape``."""
+    images = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 255.0
+    if tuple(images.shape[2:]) != tuple(shape[1:]):
+        images = F.interpolate(images, size=tuple(shape[1:]), mode="bilinear", antialias=True, align_corners=False)
+    low, high = image_range
+    return images * (high - low) + low
+
+
+class CheckpointPolicy:
+    """A checkpoint file: a torch.export program (``.pt2``) or TorchScript, state-only or with declared inputs."""
+
+    def __init__(self, path: Path, forward, identity: str, declared=None, static_batch: int | None = None):
+        self.path, self.name, self.identity = path, path.stem, identity
+        self._forward, self._static_batch = forward, static_batch
+        self.takes_dict = declared is not None
+        self.inputs, self.image_range = (declared if declared else ({STATE_INPUT: None}, (0.0, 1.0)))
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(sorted(c for c in map(camera_of, self.inputs) if c))
 
     def act(self, observations: np.ndarray) -> np.ndarray:
+        """The state-only shorthand: [B, D] states -> [B, A] actions."""
+        if self.takes_dict and set(self.inputs) != {STATE_INPUT}:
+            raise PolicyLoadError(f"policy {self.name!r} declares inputs {sorted(self.inputs)}: it cannot act on "
+                                  "states alone (a simulator that renders its cameras is needed)")
+        return self.act_on({STATE_INPUT: observations})
+
+    def act_on(self, batch: Mapping[str, np.ndarray]) -> np.ndarray:
+        missing = sorted(set(self.inputs) - set(batch))
+        if missing:
+            raise KeyError(f"the batch has no input {missing[0]!r} (it has {sorted(batch)})")
+        tensors = {}
+        for name, shape in self.inputs.items():
+            value = np.asarray(batch[name])
+            if camera_of(name):
+                tensors[name] = images_to_tensor(value, shape, self.image_range)
+            else:
+                if shape is not None and value.shape[1:] != shape:
+                    raise ValueError(f"input {name!r} has shape [B, {', '.join(map(str, value.shape[1:]))}], "
+                                     f"the policy declares [B, {', '.join(map(str, shape))}]")
+                tensors[name] = torch.as_tensor(value, dtype=torch.float32)
+        return self._call(tensors)
+
+    def _call(self, tensors: dict[str, torch.Tensor]) -> np.ndarray:
+        size = len(next(iter(tensors.values())))
+        step = self._static_batch or size
+        outputs = []
         with torch.inference_mode():
-            out = self.module(torch.tensor(np.asarray(observations), dtype=torch.float32))
-        return out.numpy().astype(np.float32, copy=False)
+            for start in range(0, size, step):
+                part = {k: v[start:start + step] for k, v in tensors.items()}
+                pad = step - len(next(iter(part.values())))
+                if pad:  # a program exported for a fixed batch: pad, then drop the padding
+                    part = {k: torch.cat([v, v[-1:].expand(pad, *v.shape[1:])]) for k, v in part.items()}
+                out = self._forward(part) if self.takes_dict else self._forward(part[STATE_INPUT])
+                outputs.append(out[: step - pad] if pad else out)
+        return torch.cat(outputs).numpy().astype(np.float32, copy=False)
 
 
-def load_torchscript_policy(
-    path: str | Path, observation_dim: int = OBSERVATION_DIM, action_dim: int = ACTION_DIM
-) -> TorchScriptPolicy:
-    """Load and validate a TorchScript checkpoint.
+_EXPORT_LOAD_LOCK = threading.Lock()  # torch.export.load is not thread-safe (threads of one run load at once)
+
+
+def _static_batch_of(program) -> int | None:
+    """The fixed batch size a torch.export program was exported with, or None if its batch is dynamic."""
+    user_inputs = set(program.graph_signature.user_inputs)
+    sizes = [node.meta["val"].shape[0] for node in program.graph.nodes
+             if node.op == "placeholder" and node.name in user_inputs and "val" in node.meta
+             and len(node.meta["val"].shape) > 0]
+    if sizes and all(type(s) is int for s in sizes) and len(set(sizes)) == 1:  # a SymInt: dynamic
+        return sizes[0]
+    return None
+
+
+def _open_checkpoint(path: Path, data: bytes):
+    """(callable, static batch) of a ``.pt2`` program or a TorchScript file."""
+    if path.suffix == ".pt2":
+        try:
+            with _EXPORT_LOAD_LOCK:
+                program = torch.export.load(io.BytesIO(data))
+        except Exception as error:
+            raise PolicyLoadError(
+                f"policy checkpoint {str(path)!r} is not a readable torch.export program ({type(error).__name__}): "
+                "save it with torch.export.save(torch.export.export(model, example_inputs), path); "
+                "a truncated copy fails the same way") from None
+        return program.module(), _static_batch_of(program)
+    try:
+        return torch.jit.load(io.BytesIO(data), map_location="cpu").eval(), None
+    except Exception as error:
+        raise PolicyLoadError(
+            f"policy checkpoint {str(path)!r} is not a readable TorchScript file ({type(error).__name__}): "
+            "save it with torch.jit.script(model).save(path), or export it to .pt2 with torch.export; "
+            "a truncated copy fails the same way") from None
+
+
+def load_checkpoint(path: str | Path, probe: Mapping[str, np.ndarray] | None = None, action_dim: int | None = None,
+                    action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> CheckpointPolicy:
+    """Load and validate a checkpoint (and its sidecar) on ``probe`` (default: a batch made from its
+    declared inputs, or Metaworld-sized states for the shorthand).
 
     Raises:
       FileNotFoundError: the file does not exist.
-      PolicyLoadError: empty, not TorchScript, forward fails on ``[B, observation_dim]``,
-        wrong output shape, NaN/inf or out-of-range actions.
+      PolicyLoadError: empty, unreadable, a bad sidecar, forward fails on the probe, wrong output
+        shape, NaN/inf or out-of-bounds actions.
     """
     path = Path(path)
     if not path.is_file():
@@ -81,94 +224,66 @@ def load_torchscript_policy(
     if not data:
         raise PolicyLoadError(f"policy checkpoint {str(path)!r} is empty (0 bytes): re-export it")
     try:
-        module = torch.jit.load(io.BytesIO(data), map_location="cpu")
-    except Exception as error:
-        raise PolicyLoadError(
-            f"policy checkpoint {str(path)!r} is not a readable TorchScript file ({type(error).__name__}): "
-            "save it with torch.jit.script(model).save(path); a truncated copy fails the same way"
-        ) from None
-    policy = TorchScriptPolicy(path, module, hashlib.sha256(data).hexdigest())
-    validate_policy(policy, str(path), observation_dim, action_dim)
+        declared = declared_inputs(read_sidecar(path), str(path.with_suffix(".json")))
+    except ValueError as error:
+        raise PolicyLoadError(str(error)) from None
+    forward, static_batch = _open_checkpoint(path, data)
+    policy = CheckpointPolicy(path, forward, hashlib.sha256(data).hexdigest(), declared, static_batch)
+    if probe is None and not policy.takes_dict:  # no dataset at hand: the shorthand means Metaworld's sizes
+        action_dim = action_dim or METAWORLD_ACTION_DIM
+    validate_policy(policy, str(path), probe if probe is not None else default_probe(policy.inputs), action_dim,
+                    action_bounds)
     return policy
 
 
-def validate_policy(policy: Policy, label: str, observation_dim: int = OBSERVATION_DIM, action_dim: int = ACTION_DIM) -> None:
-    """Run a probe batch through ``policy``; raise PolicyLoadError naming ``label`` on a fault."""
-    probe = probe_observations(observation_dim)
+def default_probe(inputs: Mapping[str, tuple[int, ...] | None]) -> dict[str, np.ndarray]:
+    """A probe batch for ``inputs`` when no dataset is at hand: plausible states, random frames."""
+    rng = np.random.default_rng(0)
+    probe = {}
+    for name, shape in inputs.items():
+        if camera_of(name):
+            probe[name] = rng.integers(0, 256, size=(PROBE_BATCH, shape[1], shape[2], 3), dtype=np.uint8)
+        else:
+            probe[name] = probe_observations(shape[0] if shape else METAWORLD_OBSERVATION_DIM)
+    return probe
+
+
+def validate_policy(policy: Policy, label: str, probe: Mapping[str, np.ndarray], action_dim: int | None = None,
+                    action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> None:
+    """Run ``probe`` through ``policy``; raise PolicyLoadError naming ``label`` on a fault."""
+    batch = len(next(iter(probe.values())))
     try:
-        actions = np.asarray(policy.act(probe))
+        actions = np.asarray(policy.act_on(probe))
     except Exception as error:
+        message = str(error).splitlines()[0][:300] if str(error) else ""
+        shapes = ", ".join(f"{k} {list(v.shape[1:])}" for k, v in probe.items())
         raise PolicyLoadError(
-            f"policy {label!r} failed on a [{PROBE_BATCH}, {observation_dim}] float32 batch "
-            f"({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''}); "
-            f"it must take Metaworld's {observation_dim}-d observation (a checkpoint for another observation size?)"
+            f"policy {label!r} failed on a probe batch of {batch} ({shapes}): {type(error).__name__}: {message}; "
+            "declare the inputs it takes in its sidecar JSON (a checkpoint for another observation size?)"
         ) from None
-    if actions.shape != (PROBE_BATCH, action_dim):
-        raise PolicyLoadError(
-            f"policy {label!r} returns shape {tuple(actions.shape)} for a batch of {PROBE_BATCH}; "
-            f"expected [{PROBE_BATCH}, {action_dim}] actions"
-        )
+    if actions.ndim != 2 or len(actions) != batch or (action_dim is not None and actions.shape[1] != action_dim):
+        expected = f"[{batch}, {action_dim}]" if action_dim is not None else f"[{batch}, A]"
+        raise PolicyLoadError(f"policy {label!r} returns shape {tuple(actions.shape)} for a batch of {batch}; "
+                              f"expected {expected} actions")
     if not np.isfinite(actions).all():
         raise PolicyLoadError(f"policy {label!r} returns NaN or infinite actions: the checkpoint is broken")
-    peak = float(np.abs(actions).max())
-    if peak > 1.0 + ACTION_TOLERANCE:
-        raise PolicyLoadError(
-            f"policy {label!r} returns actions up to {peak:.3g}, outside [-1, 1]: end the network with tanh or a clamp"
-        )
+    if action_bounds is not None:
+        low, high = action_bounds
+        if actions.min() < low - ACTION_TOLERANCE or actions.max() > high + ACTION_TOLERANCE:
+            raise PolicyLoadError(
+                f"policy {label!r} returns actions in [{actions.min():.3g}, {actions.max():.3g}], outside "
+                f"[{low:g}, {high:g}]: end the network with tanh or a clamp")
 
 
-@dataclass(frozen=True)
-class ExpertSpec:
-    task: str
-    noise: float = 0.0
-    seed: int = 0
-
-    @classmethod
-    def parse(cls, spec: str) -> "ExpertSpec":
-        if not spec.startswith(EXPERT_PREFIX):
-            raise ValueError(f"expert spec {spec!r} must start with {EXPERT_PREFIX!r}, e.g. 'expert:assembly-v3?noise=0.3'")
-        body = spec[len(EXPERT_PREFIX):]
-        task, _, query = body.partition("?")
-        options = dict(parse_qsl(query, strict_parsing=bool(query)))
-        unknown = set(options) - {"noise", "seed"}
-        if unknown:
-            raise ValueError(f"expert spec {spec!r}: unknown option(s) {sorted(unknown)}; use noise and seed")
-        try:
-            parsed = cls(check_task(task), float(options.get("noise", 0.0)), int(options.get("seed", 0)))
-        except ValueError as error:
-            raise ValueError(f"expert spec {spec!r}: {error}") from None
-        if parsed.noise < 0:
-            raise ValueError(f"expert spec {spec!r}: noise must be >= 0")
-        return parsed
-
-    def canonical(self) -> str:
-        return f"{EXPERT_PREFIX}{self.task}?noise={self.noise:g}&seed={self.seed}"
-
-
-class ExpertPolicy:
-    """Metaworld's scripted expert, optionally with state-seeded Gaussian action noise."""
-
-    def __init__(self, spec: ExpertSpec):
-        self.spec = spec
-        self.name = spec.canonical()
-        self.identity = policy_identity(spec.canonical())
-        self._expert = scripted_expert(spec.task)
-
-    def act(self, observations: np.ndarray) -> np.ndarray:
-        observations = np.asarray(observations, dtype=np.float32)
-        actions = np.stack([self._expert.get_action(row.astype(np.float64)) for row in observations])
-        if self.spec.noise > 0:
-            actions = actions + self.spec.noise * np.stack([self._noise(row) for row in observations])
-        return np.clip(actions, -1.0, 1.0).astype(np.float32)
-
-    def _noise(self, observation: np.ndarray) -> np.ndarray:
-        digest = hashlib.blake2b(observation.tobytes(), digest_size=8, key=str(self.spec.seed).encode()).digest()
-        return np.random.default_rng(int.from_bytes(digest, "little")).standard_normal(ACTION_DIM)
+def is_expert_spec(reference: str | Path) -> bool:
+    return isinstance(reference, str) and reference.startswith(EXPERT_PREFIX)
 
 
 def policy_identity(reference: str | Path) -> str:
     """sha256 of a checkpoint's bytes, or of an expert spec's canonical form (no loading)."""
-    if isinstance(reference, str) and reference.startswith(EXPERT_PREFIX):
+    if is_expert_spec(reference):
+        from pi2vec_core.domains.metaworld.experts import ExpertSpec
+
         return hashlib.sha256(ExpertSpec.parse(reference).canonical().encode()).hexdigest()
     path = Path(reference)
     if not path.is_file():
@@ -176,13 +291,17 @@ def policy_identity(reference: str | Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def load_policy(reference: str | Path) -> Policy:
-    """A policy from a TorchScript path or an ``expert:`` spec string (validated)."""
-    if isinstance(reference, str) and reference.startswith(EXPERT_PREFIX):
+def load_policy(reference: str | Path, probe: Mapping[str, np.ndarray] | None = None, action_dim: int | None = None,
+                action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> Policy:
+    """A policy from a checkpoint path or an ``expert:`` spec string (Metaworld), validated."""
+    if is_expert_spec(reference):
+        from pi2vec_core.domains.metaworld.experts import ExpertPolicy, ExpertSpec
+
         policy = ExpertPolicy(ExpertSpec.parse(reference))
-        validate_policy(policy, reference)
+        validate_policy(policy, reference, probe if probe is not None else default_probe(policy.inputs),
+                        action_dim, action_bounds)
         return policy
-    return load_torchscript_policy(reference)
+    return load_checkpoint(reference, probe, action_dim, action_bounds)
 
 
 def load_policies(references) -> tuple[dict[str, Policy], dict[str, str]]:

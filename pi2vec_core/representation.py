@@ -1,7 +1,8 @@
 """From a dataset's arrays to one policy's representations: Ψ (π2vec), FQE value, Actions.
 
-Rows follow the dataset layout of ``collection`` (T + 1 rows per episode, the last one
-``is_last``): transitions are the rows that are not last, and s' is the next row.
+Rows follow the dataset layout of ``pi2vec_core.domains`` (T + 1 rows per episode, the last one
+``is_last``): transitions are the rows that are not last, and s' is the next row. A transition
+into a terminal row (``is_terminal``) does not bootstrap; one into a truncated last row does.
 """
 
 from __future__ import annotations
@@ -26,6 +27,13 @@ def transition_rows(is_last: np.ndarray) -> np.ndarray:
     return rows
 
 
+def continues(is_terminal: np.ndarray | None, rows: np.ndarray) -> np.ndarray:
+    """1 where the transition from row t bootstraps from row t + 1, 0 where t + 1 is terminal."""
+    if is_terminal is None:
+        return np.ones(len(rows), np.float32)
+    return (~np.asarray(is_terminal, bool)[rows + 1]).astype(np.float32)
+
+
 def policy_psi(
     phi: np.ndarray,
     dataset_actions: np.ndarray,
@@ -34,6 +42,7 @@ def policy_psi(
     variant: str,
     config: SFConfig,
     canonical_rows: np.ndarray,
+    is_terminal: np.ndarray | None = None,
 ) -> tuple[TrainingResult, np.ndarray]:
     """Train ψ_π on the dataset and aggregate Ψ_π over D_can.
 
@@ -45,6 +54,7 @@ def policy_psi(
       variant: "phi" (cumulant φ(s')) or "delta" (φ(s') − φ(s)).
       config: trainer settings.
       canonical_rows: D_can row indices.
+      is_terminal: [R] terminal flags (None: every episode is truncated).
 
     Returns:
       (training result, Ψ [N]).
@@ -53,7 +63,7 @@ def policy_psi(
     transitions = Transitions(
         inputs_t=phi[t], actions_t=dataset_actions[t],
         cumulants_t=transition_features(phi[t], phi[t + 1], variant),
-        inputs_tp1=phi[t + 1], continues_t=np.ones(len(t), np.float32),  # Metaworld truncates, never terminates
+        inputs_tp1=phi[t + 1], continues_t=continues(is_terminal, t),
     )
     result = train_successor_features(transitions, policy_actions[t + 1], config)
     psi_can = result.model.predict(phi[canonical_rows], policy_actions[canonical_rows])
@@ -68,10 +78,11 @@ def policy_fqe_value(
     policy_actions: np.ndarray,
     config: SFConfig,
     canonical_rows: np.ndarray,
+    is_terminal: np.ndarray | None = None,
 ) -> float:
     """Scalar FQE estimate of the policy's discounted value, averaged over D_can."""
     t = transition_rows(is_last)
-    result = train_fqe(inputs[t], dataset_actions[t], rewards[t], inputs[t + 1], np.ones(len(t), np.float32),
+    result = train_fqe(inputs[t], dataset_actions[t], rewards[t], inputs[t + 1], continues(is_terminal, t),
                        policy_actions[t + 1], config)
     return float(fqe_values(result, inputs[canonical_rows], policy_actions[canonical_rows]))
 

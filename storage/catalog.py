@@ -49,8 +49,11 @@ alter table runs add column if not exists stage_seconds json; -- stage -> wall s
 alter table runs add column if not exists ranking_inputs json; -- what `pi2vec rank/next/measure` re-rank from
 alter table policies add column if not exists episodes integer; -- episodes behind measured_return (null: a mean only)
 create table if not exists episodes (     -- one row per measured episode return
-    policy_id varchar, task varchar, source varchar,   -- rollout (the pipeline's ground truth) | measured
+    policy_id varchar, task varchar, source varchar,   -- rollout (the pipeline's ground truth) | measured | declared
     episode_return double, recorded_at timestamp
+);
+create table if not exists declared_returns (  -- `pi2vec add --returns returns.csv`: the user's measurements
+    policy_id varchar primary key, reference varchar, returns double[], source varchar, recorded_at timestamp
 );
 create table if not exists intervals (    -- GP mean and interval of each unmeasured policy of a run
     run_id varchar, policy_id varchar, representation varchar, gp_mean double, gp_low double, gp_high double,
@@ -194,15 +197,17 @@ class Catalog:
         self.record_outcomes(task, [(policy_id, None, error)])
 
     def record_outcomes(self, task: str, outcomes: Sequence[tuple]) -> dict[str, float | None]:
-        """(policy_id, (mean, stderr, success_rate) or None, error or None[, rollout episode returns])
+        """(policy_id, (mean, stderr, success_rate) or None, error or None[, episode returns[, source]])
         per policy, in one transaction: an error marks the policy failed, else a measurement is
-        stored. Rollout episodes replace the policy's earlier rollout episodes; a policy with
-        episodes on record gets the mean of all of them (rollouts and `pi2vec measure`d ones).
+        stored. Episodes replace the policy's earlier episodes of the same source ("rollout", the
+        default, or "declared": a returns CSV); a policy with episodes on record gets the mean of
+        all of them (rollouts, declared and `pi2vec measure`d ones).
 
         Returns policy_id -> measured return now on record (None: unmeasured)."""
         out = {}
         with self.transaction() as con:
-            for policy_id, measurement, error, *episodes in outcomes:
+            for policy_id, measurement, error, *rest in outcomes:
+                episodes, source = (rest + [None, "rollout"][len(rest):])[:2]
                 key = [policy_id, task]
                 if error is not None:
                     con.execute("update policies set status = 'failed', error = ? where policy_id = ? and task = ?",
@@ -210,10 +215,10 @@ class Catalog:
                 elif measurement is not None:
                     con.execute("update policies set measured_return = ?, return_stderr = ?, success_rate = ? "
                                 "where policy_id = ? and task = ?", [*measurement, *key])
-                if episodes and episodes[0] is not None:
-                    con.execute("delete from episodes where policy_id = ? and task = ? and source = 'rollout'", key)
-                    con.executemany("insert into episodes values (?, ?, 'rollout', ?, ?)",
-                                    [(*key, float(r), now()) for r in episodes[0]])
+                if episodes is not None:
+                    con.execute("delete from episodes where policy_id = ? and task = ? and source = ?", [*key, source])
+                    con.executemany("insert into episodes values (?, ?, ?, ?, ?)",
+                                    [(*key, source, float(r), now()) for r in episodes])
                 _summarise_episodes(con, *key)
                 row = con.execute("select measured_return from policies where policy_id = ? and task = ?", key).fetchone()
                 out[policy_id] = row[0] if row else None
@@ -258,6 +263,20 @@ class Catalog:
                 return [dict(zip(columns, row)) for row in cursor.fetchall()]
             finally:
                 con.close()
+
+    def declare_returns(self, rows: Sequence[tuple[str, str, Sequence[float]]], source: str) -> None:
+        """(policy_id, reference, episode returns) measured by the user (a returns CSV), in one
+        transaction; a checkpoint declared again gets the new returns. Runs record them as its
+        "declared" episodes, in whichever setting the checkpoint is ranked."""
+        with self.transaction() as con:
+            for policy_id, reference, returns in rows:
+                con.execute("delete from declared_returns where policy_id = ?", [policy_id])
+                con.execute("insert into declared_returns values (?, ?, ?, ?, ?)",
+                            [policy_id, reference, [float(r) for r in returns], source, now()])
+
+    def declared_returns(self) -> dict[str, list[float]]:
+        """policy_id -> the episode returns declared for it."""
+        return {row[0]: list(row[1]) for row in self.query("select policy_id, returns from declared_returns")}
 
     def register_checkpoint(self, path: str) -> None:
         with self.transaction() as con:
@@ -334,6 +353,10 @@ class Catalog:
             con.execute("insert into runs (run_id, started_at, status, config, task) values (?, ?, 'running', ?, ?)",
                         [run_id, now(), json.dumps(config, default=str), task])
 
+    def set_run_setting(self, run_id: str, task: str) -> None:
+        with self.transaction() as con:
+            con.execute("update runs set task = ? where run_id = ?", [task, run_id])
+
     def finish_run(self, run_id: str, status: str, report_dir: str | None, task_states: dict | None = None,
                    stage_seconds: dict | None = None) -> None:
         with self.transaction() as con:
@@ -383,9 +406,17 @@ class Catalog:
         return self.query("select position, name, episodes, gp_mean, gp_std, score, rule, created_at from recommendations "
                           "where created_at = (select max(created_at) from recommendations) order by position")
 
-    def latest_run(self) -> str | None:
-        rows = self.query("select run_id from runs where status = 'completed' order by finished_at desc limit 1")
+    def latest_run(self, setting: str | None = None) -> str | None:
+        """The newest completed run (of ``setting``, when given)."""
+        where = "status = 'completed'" + (" and task = ?" if setting is not None else "")
+        rows = self.query(f"select run_id from runs where {where} order by finished_at desc, run_id limit 1",
+                          [setting] if setting is not None else [])
         return rows[0][0] if rows else None
+
+    def settings(self) -> list[str]:
+        """Settings with a completed run, newest first."""
+        return [row[0] for row in self.query("select task from runs where status = 'completed' and task is not null "
+                                             "group by task order by max(finished_at) desc")]
 
     def ranking(self, run_id: str) -> list[tuple]:
         """(name, policy_id, representation, predicted) of unmeasured policies, best first."""

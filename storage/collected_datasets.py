@@ -15,8 +15,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from pi2vec_core.collection import DatasetConfig, Episode, collect_demonstrations
-from pi2vec_core.envs import ACTION_DIM, OBSERVATION_DIM
+from pi2vec_core.domains.metaworld.collection import DatasetConfig, Episode, collect_demonstrations
+from pi2vec_core.domains.metaworld.envs import ACTION_DIM, OBSERVATION_DIM
+from pi2vec_core.domains import DatasetSpec
 from storage.datasets import FORMAT_VERSION, MANIFEST, verify_dataset
 from storage.files import atomic_directory, sha256_file, write_json
 
@@ -115,6 +116,8 @@ def write_dataset(
             "config": config.to_dict(),
             "rows": rows,
             "episodes": episode_count,
+            "spec": DatasetSpec(OBSERVATION_DIM, ACTION_DIM, {c: (config.resolution, config.resolution)
+                                                             for c in config.cameras}, (-1.0, 1.0)).to_dict(),
             "files": {
                 str(p.relative_to(temp)): {"sha256": sha256_file(p), "bytes": p.stat().st_size} for p in files
             },

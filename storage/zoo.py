@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from pi2vec_core.zoo import ZooConfig, ZooMember
+from pi2vec_core.domains.metaworld.zoo import ZooConfig, ZooMember
 from storage.files import atomic_file, sha256_json, write_json
 
 INDEX = "zoo.json"
@@ -72,17 +72,3 @@ def read_zoo(directory: str | Path) -> list[StoredPolicy]:
         metadata = json.loads(sidecar.read_text()) if sidecar.is_file() else {}
         members.append(StoredPolicy(entry["name"], reference, metadata))
     return members
-
-
-def read_sidecar(checkpoint: str | Path) -> dict:
-    """The JSON beside a checkpoint (``model.pt`` -> ``model.json``), or {} when there is none."""
-    sidecar = Path(checkpoint).with_suffix(".json")
-    if not sidecar.is_file():
-        return {}
-    try:
-        values = json.loads(sidecar.read_text())
-    except json.JSONDecodeError as error:
-        raise ValueError(f"sidecar {sidecar} is not valid JSON ({error}); fix or remove it") from None
-    if not isinstance(values, dict):
-        raise ValueError(f"sidecar {sidecar} must hold a JSON object")
-    return values

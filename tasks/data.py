@@ -1,15 +1,20 @@
-"""Tasks that make the domain: the offline dataset, the policy zoo, ground-truth returns."""
+"""Tasks that make the domain: the offline dataset (collected or imported), the policy zoo, ground-truth returns.
+
+A dataset is passed on as a ``DatasetRef`` dict: path, key, sha (of its manifest's file list), rows,
+cameras (the views the image encoders see) and spec (``pi2vec_core.domains.DatasetSpec``).
+"""
 
 from __future__ import annotations
 
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from pi2vec_core.collection import DatasetConfig, rollout
+from pi2vec_core.domains.metaworld.collection import DatasetConfig, rollout
 from pi2vec_core.policies import load_policy
-from pi2vec_core.zoo import ZooConfig, make_zoo
+from pi2vec_core.domains.metaworld.zoo import ZooConfig, make_zoo
 from storage.collected_datasets import write_dataset
-from storage.datasets import read_manifest, verify_dataset
+from storage.datasets import dataset_spec, read_manifest, verify_dataset
+from storage.importers import imported_dataset_path
 from storage.files import sha256_json
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress
@@ -22,8 +27,25 @@ def collect_dataset(store: str, dataset: dict) -> dict:
     total = len(config.tasks) * config.episodes_per_task
     progress = Progress("collect-dataset", total, "episodes collected")
     path = write_dataset(store, config, progress=progress.update)
+    return dataset_ref(path, list(config.cameras))
+
+
+def dataset_ref(path, cameras: list[str]) -> dict:
     manifest = read_manifest(path)
-    return {"path": str(path), "key": config.key, "sha": sha256_json(manifest["files"]), "rows": manifest["rows"]}
+    return {"path": str(path), "key": manifest["key"], "sha": sha256_json(manifest["files"]), "rows": manifest["rows"],
+            "cameras": cameras, "spec": dataset_spec(manifest).to_dict()}
+
+
+@task(name="open-imported-dataset", cache_policy=NO_CACHE)
+def open_imported(store: str, name: str, cameras: list[str]) -> dict:
+    """The dataset imported as ``name``, verified against its manifest; ``cameras`` (empty: all) checked."""
+    path = imported_dataset_path(store, name)
+    spec = dataset_spec(verify_dataset(path))
+    unknown = sorted(set(cameras) - set(spec.cameras))
+    if unknown:
+        raise ValueError(f"dataset.cameras lists {unknown}, which dataset {name!r} does not have "
+                         f"(it has {sorted(spec.cameras)})")
+    return dataset_ref(path, list(cameras) or sorted(spec.cameras))
 
 
 @task(name="verify-dataset", cache_policy=NO_CACHE)

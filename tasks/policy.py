@@ -13,15 +13,16 @@ from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.aggregate import sample_canonical_states
 from pi2vec_core.encoders import StateStatistics
-from pi2vec_core.policies import load_policy
+from pi2vec_core.policies import PROBE_BATCH, load_policy
 from pi2vec_core.representation import policy_actions_representation, policy_fqe_value, policy_psi
 from pi2vec_core.successor import SFConfig, model_checkpoint
 from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
-from storage.datasets import read_manifest, read_steps
+from storage.datasets import dataset_spec, input_batches, read_manifest, read_steps
 from storage.files import atomic_file, sha256_json
 
 
+ACT_BATCH = 256  # rows per forward pass: bounds the decoded frames in memory
 _TRAINING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
 
 
@@ -34,13 +35,17 @@ def training_slot() -> threading.BoundedSemaphore:
 
 @task(name="act")
 def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_sha: str) -> dict:
-    """π(s) on every dataset state (validated checkpoint; a bad one fails here, alone)."""
-    policy = load_policy(reference)
-    observations = read_steps(dataset_path)["observation"]
-    actions = np.concatenate([policy.act(observations[i : i + 1024]) for i in range(0, len(observations), 1024)])
+    """π(s) on every dataset state, fed exactly the inputs the policy declares (validated on a probe
+    batch of the dataset first: a missing camera or a wrong shape fails here, alone)."""
+    manifest = read_manifest(dataset_path)
+    spec = dataset_spec(manifest)
+    probe = next(input_batches(dataset_path, spec.inputs(), PROBE_BATCH, rows=PROBE_BATCH))
+    policy = load_policy(reference, probe, spec.action_dim, spec.action_bounds)
+    chunks = [policy.act_on(batch) for batch in input_batches(dataset_path, policy.inputs, ACT_BATCH)]
+    actions = np.concatenate(chunks)
     if not np.isfinite(actions).all():
         raise ValueError(f"policy {reference!r} returned NaN/inf actions on dataset states: the checkpoint is broken")
-    out = Path(store) / "actions" / policy_id / f"{read_manifest(dataset_path)['key']}.parquet"
+    out = Path(store) / "actions" / policy_id / f"{manifest['key']}.parquet"
     return {"path": str(out), "sha": write_matrix(out, actions, "action", {"policy": policy_id})}
 
 
@@ -62,7 +67,7 @@ def train_psi(
     with training_slot():  # the body runs only on a cache miss
         phi = read_matrix(features["path"], "phi")
         result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
-                                 variant, config, canonical_rows)
+                                 variant, config, canonical_rows, steps.get("is_terminal"))
     key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
@@ -82,7 +87,8 @@ def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, a
     inputs = (observations - statistics.mean) / statistics.std
     with training_slot():
         value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
-                                 read_matrix(actions["path"], "action"), config, canonical_rows)
+                                 read_matrix(actions["path"], "action"), config, canonical_rows,
+                                 steps.get("is_terminal"))
     return {"value": value}
 
 
@@ -111,25 +117,30 @@ def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, 
 
 
 @task(name="register-policies", cache_policy=NO_CACHE)
-def register_policies(store: str, env_task: str, policies: list[dict]) -> None:
-    """Record the run's policies of ``env_task`` in the catalog (uncached: the catalog is the source of truth)."""
-    Catalog(store).upsert_policies([(p["policy_id"], p["name"], p["reference"], p["kind"], env_task, "ok", None)
+def register_policies(store: str, policies: list[dict]) -> None:
+    """Record the run's policies, each in its setting (``task``), in the catalog (uncached: the catalog
+    is the source of truth)."""
+    Catalog(store).upsert_policies([(p["policy_id"], p["name"], p["reference"], p["kind"], p["task"], "ok", None)
                                     for p in policies])
 
 
 @task(name="record-outcomes", cache_policy=NO_CACHE)
-def record_outcomes(store: str, env_task: str, outcomes: list[dict]) -> dict[str, float | None]:
-    """Per policy of ``env_task``: store its measured return, or mark it failed with the message the user sees.
+def record_outcomes(store: str, outcomes: list[dict]) -> dict[str, dict[str, float | None]]:
+    """Per policy: store its measured return, or mark it failed with the message the user sees.
 
-    ``outcomes``: dicts with policy_id, measurement (mean_return, stderr, success_rate and, from a
-    rollout, episode_returns; or None) and error (None when it did not fail).
+    ``outcomes``: dicts with policy_id, task (its setting), measurement (mean_return, stderr,
+    success_rate and, from a rollout or a returns CSV, episode_returns and source; or None) and
+    error (None when it did not fail).
 
-    Returns policy_id -> the measured return on record (rollouts, sidecar or `pi2vec measure`).
+    Returns setting -> policy_id -> the measured return on record (rollouts, declared, sidecar or
+    `pi2vec measure`).
     """
-    rows = []
+    by_setting: dict[str, list[tuple]] = {}
     for outcome in outcomes:
         m = outcome["measurement"]
-        rows.append((outcome["policy_id"],
-                     None if m is None else (m["mean_return"], m.get("stderr"), m.get("success_rate")),
-                     outcome["error"], None if m is None else m.get("episode_returns")))
-    return Catalog(store).record_outcomes(env_task, rows)
+        by_setting.setdefault(outcome["task"], []).append((
+            outcome["policy_id"], None if m is None else (m["mean_return"], m.get("stderr"), m.get("success_rate")),
+            outcome["error"], None if m is None else m.get("episode_returns"),
+            "rollout" if m is None else m.get("source", "rollout")))
+    catalog = Catalog(store)
+    return {setting: catalog.record_outcomes(setting, rows) for setting, rows in by_setting.items()}

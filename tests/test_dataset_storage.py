@@ -7,7 +7,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pi2vec_core.collection import DatasetConfig, collect_demonstrations
+from pi2vec_core.domains.metaworld.collection import DatasetConfig, collect_demonstrations
 from storage.collected_datasets import dataset_path, write_dataset
 from storage.datasets import MANIFEST, DatasetIntegrityError, read_images, read_manifest, read_steps, verify_dataset
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pi2vec_core.collection import rollout
-from pi2vec_core.envs import DEFAULT_CAMERAS, EnvConfig, MetaworldEnv, is_blank
+from pi2vec_core.domains.metaworld.collection import rollout
+from pi2vec_core.domains.metaworld.envs import DEFAULT_CAMERAS, EnvConfig, MetaworldEnv, is_blank
 from pi2vec_core.policies import load_policy
 
 

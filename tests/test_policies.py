@@ -5,7 +5,8 @@ import pytest
 import torch
 from torch import nn
 
-from pi2vec_core.policies import ExpertSpec, PolicyLoadError, load_policies, load_policy, probe_observations
+from pi2vec_core.domains.metaworld.experts import ExpertSpec
+from pi2vec_core.policies import PolicyLoadError, load_policies, load_policy, probe_observations
 
 
 class Linear(nn.Module):
@@ -98,3 +99,81 @@ def test_expert_spec_identity_and_deterministic_noise():
 def test_bad_expert_specs(spec, message):
     with pytest.raises(ValueError, match=message):
         ExpertSpec.parse(spec)
+
+
+# --- camera-input policies: sidecar inputs, torch.export programs -----------------------------
+
+from user_policies import CameraPolicy, save_camera_policy  # noqa: E402
+from pi2vec_core.policies import images_to_tensor, read_sidecar  # noqa: E402
+
+
+def camera_batch(rows=5, size=32, state_dim=4, seed=0):
+    rng = np.random.default_rng(seed)
+    return {"observation.state": rng.normal(size=(rows, state_dim)).astype(np.float32),
+            "observation.images.corner": rng.integers(0, 256, size=(rows, size, size, 3), dtype=np.uint8),
+            "observation.images.topview": rng.integers(0, 256, size=(rows, size, size, 3), dtype=np.uint8)}
+
+
+def test_a_pt2_camera_policy_gets_its_declared_inputs_resized(tmp_path):
+    path = save_camera_policy(tmp_path / "cam.pt2", seed=3, camera="corner", size=24)
+    batch = camera_batch()
+    policy = load_policy(path, probe=batch, action_dim=2)
+    assert policy.identity == __import__("hashlib").sha256(path.read_bytes()).hexdigest()
+    assert policy.cameras == ("corner",) and policy.inputs["observation.images.corner"] == (3, 24, 24)
+    module = CameraPolicy(3, 4, 2, "corner").eval()  # the same weights, called by hand
+    frames = torch.from_numpy(batch["observation.images.corner"]).permute(0, 3, 1, 2).float() / 255
+    resized = torch.nn.functional.interpolate(frames, size=(24, 24), mode="bilinear", antialias=True)
+    expected = module({"observation.state": torch.from_numpy(batch["observation.state"]),
+                       "observation.images.corner": resized}).detach().numpy()
+    np.testing.assert_allclose(policy.act_on(batch), expected, atol=1e-5)
+
+
+def test_image_range_scales_frames():
+    frames = np.full((1, 2, 2, 3), 255, np.uint8)
+    assert torch.allclose(images_to_tensor(frames, (3, 2, 2), (-1.0, 1.0)), torch.ones(1, 3, 2, 2))
+    assert torch.allclose(images_to_tensor(frames * 0, (3, 2, 2), (-1.0, 1.0)), -torch.ones(1, 3, 2, 2))
+
+
+def test_a_program_exported_for_a_fixed_batch_is_padded(tmp_path):
+    fixed = load_policy(save_camera_policy(tmp_path / "fixed.pt2", seed=4, dynamic_batch=False), probe=camera_batch(2))
+    dynamic = load_policy(save_camera_policy(tmp_path / "dynamic.pt2", seed=4), probe=camera_batch(2))
+    batch = camera_batch(rows=5)  # exported with a batch of 2: run as 2 + 2 + (1 padded to 2)
+    np.testing.assert_allclose(fixed.act_on(batch), dynamic.act_on(batch), atol=1e-6)
+
+
+def test_a_missing_camera_or_a_wrong_state_size_names_the_input(tmp_path):
+    path = save_camera_policy(tmp_path / "wrist.pt2", seed=0, camera="wrist")
+    with pytest.raises(PolicyLoadError, match=r"wrist.pt2.*no input 'observation.images.wrist'"):
+        load_policy(path, probe=camera_batch())
+    path = save_camera_policy(tmp_path / "big-state.pt2", seed=0, state_dim=6)
+    with pytest.raises(PolicyLoadError, match=r"input 'observation.state' has shape \[B, 4\], the policy declares \[B, 6\]"):
+        load_policy(path, probe=camera_batch())
+
+
+def test_a_camera_policy_cannot_act_on_states_alone(tmp_path):
+    policy = load_policy(save_camera_policy(tmp_path / "cam.pt2", seed=0), probe=camera_batch())
+    with pytest.raises(PolicyLoadError, match="cannot act on states alone"):
+        policy.act(np.zeros((2, 4), np.float32))
+
+
+@pytest.mark.parametrize("sidecar, message", [
+    ({"measured_return": "abc"}, r"field 'measured_return' is 'abc', not a finite number"),
+    ({"measured_return": float("nan")}, r"field 'measured_return' is nan"),
+    ({"inputs": {"observation.images.corner": [24, 24]}}, r"must be \[3, H, W\]"),
+    ({"inputs": {"observation.depth": [1]}}, r"unknown input 'observation.depth'"),
+    ({"inputs": {"observation.state": [4]}, "image_range": [1, 0]}, r"'image_range' = \[1, 0\]"),
+])
+def test_bad_sidecars_name_the_file_and_the_field(tmp_path, good, sidecar, message):
+    (tmp_path / "good.json").write_text(__import__("json").dumps(sidecar))
+    with pytest.raises(ValueError, match=message) as error:
+        read_sidecar(good)
+    assert "good.json" in str(error.value)
+    with pytest.raises(PolicyLoadError, match="good.json"):
+        load_policy(good)
+
+
+def test_a_truncated_pt2_is_rejected(tmp_path):
+    path = save_camera_policy(tmp_path / "cam.pt2", seed=0)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(PolicyLoadError, match="is not a readable torch.export program"):
+        load_policy(path, probe=camera_batch())

@@ -138,3 +138,25 @@ def test_presets():
     fast = SFConfig.fast()
     assert fast.head == "mean" and fast.early_stopping_patience is not None
     assert SFConfig.from_dict(fast.to_dict()) == fast
+
+
+@pytest.mark.parametrize("terminal", [True, False])
+def test_psi_stops_at_a_terminal_row_and_bootstraps_through_a_truncated_one(terminal):
+    # Episodes s0 -> s1 -> s0 (last row). Terminal: ψ(s1) = φ(s0), ψ(s0) = φ(s1) + γ φ(s0).
+    # Truncated, the cycle continues: ψ(s0) = (φ(s1) + γ φ(s0)) / (1 − γ²).
+    from pi2vec_core.representation import policy_psi
+
+    gamma, episodes = 0.9, 64
+    phi = np.tile(np.eye(2, dtype=np.float32)[[0, 1, 0]], (episodes, 1))
+    is_last = np.tile([False, False, True], episodes)
+    actions = np.zeros((len(phi), 1), np.float32)
+    config = SFConfig(head="categorical", gamma=gamma, hidden_sizes=(32,), learning_rate=1e-3, batch_size=64,
+                      max_steps=3000, target_update_period=25)
+    _, psi = policy_psi(phi, actions, is_last, actions, "phi", config, np.array([0]),
+                        np.tile([False, False, terminal], episodes))
+    direct = np.array([gamma, 1.0])  # φ(s1) + γ φ(s0)
+    expected = direct if terminal else direct / (1 - gamma**2)
+    assert_close(psi, expected, 1 / (1 - gamma))
+    other = direct / (1 - gamma**2) if terminal else direct
+    with pytest.raises(AssertionError):
+        assert_close(psi, other, 1 / (1 - gamma))

@@ -89,8 +89,9 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     successor = CONFIG.successor.to_dict()
     catalog = Catalog(store)
     policies, branches = [], []
-    register_policies.fn(store, "drawer-open-v3", [
-        {**m, "policy_id": policy_identity(m["reference"]), "kind": m["metadata"]["kind"]} for m in zoo])
+    register_policies.fn(store, [
+        {**m, "policy_id": policy_identity(m["reference"]), "kind": m["metadata"]["kind"], "task": "drawer-open-v3"}
+        for m in zoo])
     for member, value in zip(zoo, [1.0, 5.0, 9.0, 3.0, 0.5]):
         pid = policy_identity(member["reference"])
         trained = {f"{name}/{variant}": train_psi.fn(store, pid, dataset["path"], dataset["sha"], features[name],
@@ -107,9 +108,12 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     assert count == 5 * 4
     (baselines,), = catalog.query("select count(*) from baselines")
     assert baselines == 5 * 2  # actions and FQE per policy
-    record_outcomes.fn(store, "drawer-open-v3", [
-        {"policy_id": policies[0]["policy_id"], "measurement": {"mean_return": 1.0, "stderr": 0.1}, "error": None},
-        {"policy_id": policies[1]["policy_id"], "measurement": None, "error": "broken: fix the checkpoint"}])
+    recorded = record_outcomes.fn(store, [
+        {"policy_id": policies[0]["policy_id"], "task": "drawer-open-v3",
+         "measurement": {"mean_return": 1.0, "stderr": 0.1}, "error": None},
+        {"policy_id": policies[1]["policy_id"], "task": "drawer-open-v3", "measurement": None,
+         "error": "broken: fix the checkpoint"}])
+    assert recorded["drawer-open-v3"][policies[0]["policy_id"]] == 1.0
     assert catalog.query("select status, measured_return from policies where policy_id = ?",
                          [policies[0]["policy_id"]]) == [("ok", 1.0)]
     assert catalog.query("select status, error from policies where policy_id = ?",

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from pi2vec_core.collection import rollout
+from pi2vec_core.domains.metaworld.collection import rollout
 from pi2vec_core.policies import load_policy
-from pi2vec_core.zoo import BCRun, ZooConfig, make_zoo
+from pi2vec_core.domains.metaworld.zoo import BCRun, ZooConfig, make_zoo
 from storage.zoo import read_zoo, write_zoo
 
 SMALL = ZooConfig(

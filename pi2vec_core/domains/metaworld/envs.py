@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pi2vec_core.domains.metaworld import ACTION_DIM, OBSERVATION_DIM  # noqa: F401  (re-exported)
+
 DEBIAN_GL_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri", "osmesa": "libosmesa6"}
 DEFAULT_CAMERAS = ("corner", "corner2", "topview")  # left, right, top: the paper's three views
-OBSERVATION_DIM, ACTION_DIM = 39, 4
 MAX_EPISODE_STEPS = 500
 
 
@@ -112,7 +113,7 @@ class MultiViewRenderer:
             raise RenderingUnavailable(
                 "no offscreen OpenGL backend: install the Debian packages "
                 f"{DEBIAN_GL_PACKAGES['egl']} (EGL) or {DEBIAN_GL_PACKAGES['osmesa']} (OSMesa), and set MUJOCO_GL=egl if mujoco is "
-                "imported before pi2vec_core.envs"
+                "imported before pi2vec_core.domains.metaworld.envs"
             )
         known = [model.camera(i).name for i in range(model.ncam)]
         unknown = [c for c in cameras if c not in known]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pi2vec_core.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
+from pi2vec_core.domains.metaworld.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
 from pi2vec_core.policies import load_policy
 
 

@@ -1,0 +1,143 @@
+"""The product's main use, end to end on real files and a real Prefect server: a team imports its
+robot logs (LeRobot v3 layout), brings its own checkpoints (state-only TorchScript and camera-input
+torch.export programs) with no built-in zoo, declares the measured returns in a CSV and sidecars,
+and gets metrics and a ranking of the unmeasured checkpoints, per camera setting."""
+
+import json
+from pathlib import Path
+
+import pytest
+from prefect.testing.utilities import prefect_test_harness
+from typer.testing import CliRunner
+
+from conftest import flat
+from dataset_files import write_lerobot_dataset
+from flows.cli import app
+from storage.catalog import Catalog
+from user_policies import save_camera_policy, save_state_policy
+
+runner = CliRunner()
+
+CONFIG = """
+[dataset]
+imported = "robot"
+
+[[encoders]]
+name = "state"
+
+[[encoders]]
+name = "random"
+model = "resnet18"
+image_size = 32
+batch_size = 32
+
+[features]
+pca_components = 4
+variants = ["phi", "delta"]
+
+[successor]
+preset = "fast"
+hidden_sizes = [16]
+max_steps = 40
+eval_every = 20
+
+[evaluation]
+folds = 2
+repeats = 2
+"""
+
+
+@pytest.fixture(scope="module", autouse=True)
+def prefect_server():
+    with prefect_test_harness(server_startup_timeout=120):
+        yield
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("team")
+    write_lerobot_dataset(root / "logs", episodes=3, length=20, cameras=("corner", "topview"), size=32)
+    (root / "pi2vec.toml").write_text(CONFIG)
+    checkpoints = root / "checkpoints"
+    checkpoints.mkdir()
+    for i in range(4):
+        save_state_policy(checkpoints / f"state-{i}.pt", seed=i, gain=0.5 + i)
+    for i in range(4):  # sidecar returns for three; the fourth is the one to rank
+        sidecar = {"measured_return": 10.0 * i} if i < 3 else None
+        save_camera_policy(checkpoints / f"camera-{i}.pt2", seed=10 + i, camera="corner", size=24, sidecar=sidecar)
+    (root / "returns.csv").write_text("checkpoint,return,notes\n"
+                                      "checkpoints/state-0.pt,-5.0,robot A\n"
+                                      "checkpoints/state-0.pt,-7.0,robot A\n"
+                                      "checkpoints/state-1.pt,2.5,\n"
+                                      "checkpoints/state-2.pt,8.0,\n")
+    return root
+
+
+def cli(*args):
+    result = runner.invoke(app, [str(a) for a in args])
+    return result, flat(result.output)
+
+
+@pytest.fixture(scope="module")
+def imported(workspace):
+    return cli("import", "lerobot", workspace / "logs", "--name", "robot", "--store", workspace / "store")
+
+
+def test_import_reports_what_it_read(imported):
+    result, output = imported
+    assert result.exit_code == 0, output
+    assert "imported lerobot dataset as 'robot': 3 episodes, 60 rows, state 4-d, action 2-d" in output
+    assert "cameras: corner 32x32, topview 32x32, reward: yes" in output
+
+
+@pytest.fixture(scope="module")
+def added(workspace, imported):
+    cameras = [workspace / "checkpoints" / f"camera-{i}.pt2" for i in range(4)]
+    return cli("add", *cameras, workspace / "checkpoints" / "state-3.pt", "--returns", workspace / "returns.csv",
+               "--config", workspace / "pi2vec.toml", "--store", workspace / "store",
+               "--reports", workspace / "reports")
+
+
+def test_user_checkpoints_only_get_metrics_and_a_ranking_per_camera_setting(workspace, added):
+    result, output = added
+    assert result.exit_code == 0, output
+    assert "recorded measured returns of 3 checkpoint(s)" in output
+    # state-only policies and corner-camera policies are ranked apart, never in one regression
+    assert "on robot: 4 measured policies" not in output
+    assert "on robot: 3 measured policies" in output and "on robot@corner: 3 measured policies" in output
+    assert "| π2vec state |" in output and "| Actions |" in output
+    ranking = output.split("on robot@corner")[1]
+    assert "1. camera-3" in ranking and "camera-0" in ranking.split("predicted ranking")[1].split("near:")[1]
+    assert "1. state-3" in output.split("on robot@corner")[0]
+    catalog = Catalog(workspace / "store")
+    settings = dict(catalog.query("select name, task from policies"))
+    assert settings["state-0"] == "robot" and settings["camera-0"] == "robot@corner"
+    measured = dict(catalog.query("select name, measured_return from policies where measured_return is not null"))
+    assert measured == {"state-0": -6.0, "state-1": 2.5, "state-2": 8.0, "camera-0": 0.0, "camera-1": 10.0,
+                        "camera-2": 20.0}
+    (episodes,), = catalog.query("select count(*) from episodes where source = 'declared'")
+    assert episodes == 4  # the CSV's rows, one per episode
+    reports = json.loads(json.dumps(sorted(p.name for p in (workspace / "reports").iterdir())))
+    assert len(reports) == 2 and any(name.endswith("~corner") for name in reports)
+
+
+def test_rank_next_and_measure_work_per_setting(workspace, added):
+    store = workspace / "store"
+    result, output = cli("rank", "--store", store, "--setting", "robot@corner")
+    assert result.exit_code == 0 and "camera-3" in output and "state-3" not in output, output
+    result, output = cli("rank", "--store", store, "--setting", "robot@wrist")
+    assert result.exit_code == 1 and "no completed run of setting 'robot@wrist'" in output
+    result, output = cli("measure", workspace / "checkpoints" / "state-3.pt", "1.0", "3.0", "--store", store)
+    assert result.exit_code == 0 and "measured return now 2.0 over 2" in output, output
+
+
+def test_a_rerun_reuses_everything_and_a_reimport_is_a_cache_hit(workspace, added):
+    result, output = cli("import", "lerobot", workspace / "logs", "--name", "robot", "--store", workspace / "store")
+    assert result.exit_code == 0 and "already imported lerobot dataset as 'robot'" in output
+    result, output = cli("run", "--config", workspace / "pi2vec.toml", "--store", workspace / "store",
+                         "--reports", workspace / "reports")
+    assert result.exit_code == 0, output
+    assert "tasks run: " in output
+    ran = int(output.split("tasks run: ")[1].split(",")[0])
+    # only the uncached catalog/evaluation tasks run again (2 settings: evaluate, recommend, report each)
+    assert ran <= 4 + 3 * 2, output
