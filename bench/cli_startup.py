@@ -34,8 +34,8 @@ def main() -> None:
     lazy, eager = [], []
     with tempfile.TemporaryDirectory() as store:
         for _ in range(args.repeats):
-            lazy.append(wall("-m", "flows.cli", "status", "--store", store))
-            eager.append(wall("-c", "import flows.pipeline, flows.cli"))
+            lazy.append(wall("-m", "pi2vec_cli", "status", "--store", store))
+            eager.append(wall("-c", "import flows.pipeline, pi2vec_cli.app"))
     lazy_s, eager_s = statistics.median(lazy), statistics.median(eager)
     print(f"`pi2vec status` (lazy imports):        median {lazy_s:.2f} s over {args.repeats}")
     print(f"importing the pipeline up front:       median {eager_s:.2f} s over {args.repeats}")

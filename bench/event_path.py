@@ -92,15 +92,15 @@ def main() -> None:
         common = ["--config", str(args.config), "--store", str(store), "--reports", str(work / "reports")]
         processes = []
         try:
-            base = subprocess.run([sys.executable, "-m", "flows.cli", "run", *common], cwd=REPO, env=env,
+            base = subprocess.run([sys.executable, "-m", "pi2vec_cli", "run", *common], cwd=REPO, env=env,
                                   capture_output=True, text=True)
             if base.returncode != 0:
                 raise SystemExit(f"base run failed:\n{base.stdout[-2000:]}\n{base.stderr[-2000:]}")
-            serving = subprocess.Popen([sys.executable, "-m", "flows.cli", "serve", *common], cwd=REPO, env=env,
+            serving = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "serve", *common], cwd=REPO, env=env,
                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                        start_new_session=True)
             interval = [] if args.watch_interval is None else ["--interval", str(args.watch_interval)]
-            watching = subprocess.Popen([sys.executable, "-m", "flows.cli", "watch", str(landing), "--store", str(store),
+            watching = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "watch", str(landing), "--store", str(store),
                                          *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
                                         stderr=subprocess.STDOUT, text=True, start_new_session=True)
             processes = [serving, watching]

@@ -38,7 +38,7 @@ def timed(env: dict, label: str, *args: str) -> tuple[float, str]:
     """Wall seconds of one CLI run, and what it did (tasks run, cache hits, peak RSS); phases into PHASES."""
     rss_file = Path(env["PREFECT_HOME"]) / "rss"
     started = time.perf_counter()
-    done = subprocess.run(["/usr/bin/time", "-f", "%M", "-o", str(rss_file), sys.executable, "-m", "flows.cli", *args,
+    done = subprocess.run(["/usr/bin/time", "-f", "%M", "-o", str(rss_file), sys.executable, "-m", "pi2vec_cli", *args,
                            "--timings"], cwd=REPO, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - started
     if done.returncode != 0:

@@ -1,4 +1,4 @@
-"""flows package: the pipeline DAG and the pi2vec CLI."""
+"""flows package: the pipeline DAG (the CLI is pi2vec_cli, on top)."""
 
 import os
 

@@ -154,7 +154,7 @@ class CheckpointPolicy:
                 if shape is not None and value.shape[1:] != shape:
                     raise ValueError(f"input {name!r} has shape [B, {', '.join(map(str, value.shape[1:]))}], "
                                      f"the policy declares [B, {', '.join(map(str, shape))}]")
-                tensors[name] = torch.as_tensor(value, dtype=torch.float32)
+                tensors[name] = torch.tensor(value, dtype=torch.float32)
         return self._call(tensors)
 
     def _call(self, tensors: dict[str, torch.Tensor]) -> np.ndarray:

@@ -32,6 +32,7 @@ from pi2vec_core.domains import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_o
 from pi2vec_core.domains.imported import DatasetImportError, ImportedDomain
 from storage.datasets import FORMAT_VERSION, MANIFEST, decode_frames, frame_column, read_manifest, verify_dataset
 from storage.files import atomic_directory, sha256_file, sha256_json, write_json
+from storage.import_names import write_import_entry
 
 IMPORTERS = ("minari", "lerobot", "parquet")
 CHUNK_ROWS = 256  # rows held in memory at once, per camera
@@ -140,22 +141,8 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
     manifest = read_manifest(final)
     entry = {"name": name, "key": key, "kind": kind, "source": str(path.resolve()), "rows": manifest["rows"],
              "episodes": manifest["episodes"], "spec": manifest["spec"]}
-    write_json(Path(store) / "imports" / f"{name}.json", entry)
+    write_import_entry(store, entry)
     return {**entry, "path": str(final), "cached": cached}
-
-
-def imported_dataset_path(store: str | Path, name: str) -> Path:
-    """The directory of the dataset imported as ``name`` (raises FileNotFoundError with the fix)."""
-    entry_file = Path(store) / "imports" / f"{name}.json"
-    if not entry_file.is_file():
-        known = sorted(p.stem for p in (Path(store) / "imports").glob("*.json"))
-        raise FileNotFoundError(f"no dataset imported as {name!r} in {store} (imported: {known or 'none'}): "
-                                f"run `pi2vec import minari|lerobot|parquet SOURCE --name {name}` first")
-    return Path(store) / "datasets" / json.loads(entry_file.read_text())["key"]
-
-
-def imported_datasets(store: str | Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((Path(store) / "imports").glob("*.json"))]
 
 
 def _chunks(episode: int, states, actions, rewards, terminal_last: bool, frames: dict) -> Iterator[EpisodeChunk]:

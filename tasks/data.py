@@ -14,7 +14,7 @@ from pi2vec_core.policies import load_policy
 from pi2vec_core.domains.metaworld.zoo import ZooConfig, make_zoo
 from storage.collected_datasets import write_dataset
 from storage.datasets import dataset_spec, read_manifest, verify_dataset
-from storage.importers import imported_dataset_path
+from storage.import_names import imported_dataset_path
 from storage.files import sha256_json
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress

@@ -96,7 +96,7 @@ def test_a_comment_changes_no_key_and_code_changes_only_their_dependants(tmp_pat
 def cli_run(project: Path, store: Path, env: dict) -> dict[str, dict[str, int]]:
     """Run `pi2vec run` on the tiny config from ``project``; return the run's task states."""
     done = subprocess.run(
-        [sys.executable, "-m", "flows.cli", "run", "--config", "tests/configs/tiny.toml", "--store", str(store),
+        [sys.executable, "-m", "pi2vec_cli", "run", "--config", "tests/configs/tiny.toml", "--store", str(store),
          "--reports", str(store / "reports")],
         cwd=project, env={**env, "PYTHONPATH": str(project)}, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, f"{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
@@ -178,7 +178,7 @@ def test_editing_the_psi_trainer_reruns_every_train_psi_and_nothing_upstream(pro
 def test_a_temporary_server_that_cannot_start_in_time_is_a_clear_error(project, tmp_path, cold_env):
     env = {**cold_env, "PI2VEC_SERVER_STARTUP_TIMEOUT": "0.01", "PYTHONPATH": str(project),
            "PREFECT_HOME": str(tmp_path / "home")}
-    done = subprocess.run([sys.executable, "-m", "flows.cli", "run", "--config", "tests/configs/tiny.toml",
+    done = subprocess.run([sys.executable, "-m", "pi2vec_cli", "run", "--config", "tests/configs/tiny.toml",
                            "--store", str(tmp_path / "store")], cwd=project, env=env, capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 1

@@ -4,7 +4,7 @@ import numpy as np
 from typer.testing import CliRunner
 
 from conftest import flat
-from flows.cli import app
+from pi2vec_cli.app import app
 
 runner = CliRunner()
 
@@ -59,7 +59,7 @@ def test_evaluate_bad_archive_names_the_problem(tmp_path):
 def test_the_metaworld_command_defaults_to_the_domain_cameras():
     import inspect
 
-    from flows import cli
+    from pi2vec_cli import app as cli
     from pi2vec_core.domains.metaworld.envs import DEFAULT_CAMERAS
 
     option = inspect.signature(cli.metaworld).parameters["cameras"].default

@@ -4,7 +4,6 @@ torch.export programs) with no built-in zoo, declares the measured returns in a 
 and gets metrics and a ranking of the unmeasured checkpoints, per camera setting."""
 
 import json
-from pathlib import Path
 
 import pytest
 from prefect.testing.utilities import prefect_test_harness
@@ -12,7 +11,7 @@ from typer.testing import CliRunner
 
 from conftest import flat
 from dataset_files import write_lerobot_dataset
-from flows.cli import app
+from pi2vec_cli.app import app
 from storage.catalog import Catalog
 from user_policies import save_camera_policy, save_state_policy
 
@@ -117,7 +116,7 @@ def test_user_checkpoints_only_get_metrics_and_a_ranking_per_camera_setting(work
                         "camera-2": 20.0}
     (episodes,), = catalog.query("select count(*) from episodes where source = 'declared'")
     assert episodes == 4  # the CSV's rows, one per episode
-    reports = json.loads(json.dumps(sorted(p.name for p in (workspace / "reports").iterdir())))
+    reports = sorted(p.name for p in (workspace / "reports").iterdir())
     assert len(reports) == 2 and any(name.endswith("~corner") for name in reports)
 
 
@@ -141,3 +140,27 @@ def test_a_rerun_reuses_everything_and_a_reimport_is_a_cache_hit(workspace, adde
     ran = int(output.split("tasks run: ")[1].split(",")[0])
     # only the uncached catalog/evaluation tasks run again (2 settings: evaluate, recommend, report each)
     assert ran <= 4 + 3 * 2, output
+
+
+def test_a_bad_sidecar_or_a_missing_camera_fails_that_checkpoint_alone(workspace, added):
+    checkpoints = workspace / "checkpoints"
+    bad_return = save_camera_policy(checkpoints / "camera-typo.pt2", seed=30, sidecar={"measured_return": "abc"})
+    wrist = save_camera_policy(checkpoints / "camera-wrist.pt2", seed=31, camera="wrist")
+    result, output = cli("add", bad_return, wrist, "--config", workspace / "pi2vec.toml", "--store", workspace / "store",
+                         "--reports", workspace / "reports")
+    assert result.exit_code == 1, output
+    assert "failed: camera-typo: sidecar" in output and "field 'measured_return' is 'abc', not a finite number" in output
+    assert "failed: camera-wrist:" in output and "no input 'observation.images.wrist'" in output
+    assert "on robot@corner: 3 measured policies" in output  # the others are still ranked
+    failed = dict(Catalog(workspace / "store").query("select name, status from policies where name like 'camera-%'"))
+    assert failed["camera-typo"] == failed["camera-wrist"] == "failed" and failed["camera-3"] == "ok"
+
+
+def test_a_bad_returns_csv_records_nothing(workspace, added):
+    bad = workspace / "bad-returns.csv"
+    bad.write_text("checkpoint,return\ncheckpoints/state-3.pt,12.0\ncheckpoints/state-2.pt,n/a\n")
+    before = Catalog(workspace / "store").query("select * from declared_returns order by policy_id")
+    result, output = cli("add", "--returns", bad, "--config", workspace / "pi2vec.toml", "--store",
+                         workspace / "store")
+    assert result.exit_code == 2 and "line 3: field 'return' is 'n/a', not a finite number" in output, output
+    assert Catalog(workspace / "store").query("select * from declared_returns order by policy_id") == before

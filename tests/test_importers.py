@@ -14,11 +14,12 @@ from typer.testing import CliRunner
 
 from conftest import flat
 from dataset_files import frame_pattern, lerobot_episode_arrays, write_lerobot_dataset, write_minari_dataset
-from flows.cli import app
+from pi2vec_cli.app import app
 from pi2vec_core.domains.imported import DatasetImportError
 from storage import importers
 from storage.datasets import dataset_spec, read_images, read_steps, verify_dataset
-from storage.importers import import_dataset, imported_dataset_path
+from storage.import_names import imported_dataset_path
+from storage.importers import import_dataset
 
 runner = CliRunner()
 

@@ -45,7 +45,7 @@ def server(tmp_path_factory):
 
 
 def cli(env, *args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "flows.cli", *args], cwd=ROOT, env=env, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "pi2vec_cli", *args], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -65,7 +65,7 @@ def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
     assert warm.returncode == 0, warm.stderr[-3000:]
 
     serving = subprocess.Popen(
-        [sys.executable, "-m", "flows.cli", "serve", "--config", str(TINY), "--store", str(store),
+        [sys.executable, "-m", "pi2vec_cli", "serve", "--config", str(TINY), "--store", str(store),
          "--reports", str(tmp_path / "reports"), "--interval", "20"],
         cwd=ROOT, env=env, stdout=open(tmp_path / "serve.log", "wb"), stderr=subprocess.STDOUT, start_new_session=True,
     )

@@ -128,7 +128,7 @@ def test_a_broken_checkpoint_fails_alone(store, first, tmp_path):
 def test_cli_add_rank_status_report(store, first, tmp_path):
     from typer.testing import CliRunner
 
-    from flows.cli import app
+    from pi2vec_cli.app import app
 
     runner = CliRunner()
     checkpoint = save_checkpoint(tmp_path / "cli-candidate.pt", seed=7)
@@ -175,7 +175,7 @@ def test_a_run_records_what_to_evaluate_next_in_duckdb_and_as_an_artifact(store,
 def test_cli_measure_records_episodes_reranks_without_training_and_the_next_run_uses_them(store, first, tmp_path):
     from typer.testing import CliRunner
 
-    from flows.cli import app
+    from pi2vec_cli.app import app
 
     runner = CliRunner()
     checkpoint = save_checkpoint(tmp_path / "on-the-robot.pt", seed=21)
@@ -213,7 +213,7 @@ def test_cli_measure_records_episodes_reranks_without_training_and_the_next_run_
 def test_cli_measure_rejects_unknown_checkpoints_and_bad_returns(store, first):
     from typer.testing import CliRunner
 
-    from flows.cli import app
+    from pi2vec_cli.app import app
 
     runner = CliRunner()
     (episodes_before,), = Catalog(store).query("select count(*) from episodes")

@@ -29,7 +29,7 @@ def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Pa
     env.pop("PREFECT_API_URL", None)
     out = open(log or workdir / f"{store.name}.log", "ab")
     return subprocess.Popen(
-        [sys.executable, "-m", "flows.cli", "run", "--config", str(config), "--store", str(store),
+        [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(config), "--store", str(store),
          "--reports", str(workdir / f"reports-{store.name}")],
         cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
     )

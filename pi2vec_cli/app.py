@@ -513,6 +513,13 @@ def status(store: Path = StoreOption):
     typer.echo(f"store {store}\n  policies: {policies} ({measured} measured, {policies - measured} unmeasured, "
                f"{failed} failed)\n  Ψ rows: {psi}\n  completed runs: {runs} (last {last})\n"
                f"  registered checkpoints: {len(catalog.checkpoints())}")
+    from storage.import_names import imported_datasets
+
+    for entry in imported_datasets(store):
+        typer.echo(f"  imported dataset {entry['name']!r}: {entry['kind']}, {entry['episodes']} episodes, "
+                   f"{entry['rows']} rows, cameras {sorted(entry['spec']['cameras']) or 'none'} ({entry['source']})")
+    for setting in catalog.settings():
+        typer.echo(f"  setting {setting}: latest run {catalog.latest_run(setting)}")
     for name, error in catalog.query("select name, error from policies where status = 'failed'"):
         typer.echo(f"  failed: {name}: {error}")
 

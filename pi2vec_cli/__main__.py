@@ -1,0 +1,3 @@
+from pi2vec_cli.app import app
+
+app()
