@@ -3,7 +3,6 @@ robot logs (LeRobot v3 layout), brings its own checkpoints (state-only TorchScri
 torch.export programs) with no built-in zoo, declares the measured returns in a CSV and sidecars,
 and gets metrics and a ranking of the unmeasured checkpoints, per camera setting."""
 
-import json
 
 import pytest
 from prefect.testing.utilities import prefect_test_harness
