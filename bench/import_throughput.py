@@ -7,7 +7,10 @@ H.264 MP4s through PyAV; not timed), then in one run, side by side on the same f
   decode only  PyAV decoding every frame of every video (the floor any importer pays)
   import       `pi2vec import lerobot` in a child process: decode, validate, PNG-encode, Parquet,
                hash; its progress lines are shown, and its peak RSS is read from wait4()
-and prints frames/s of each, their ratio, and the import's peak RSS against the 2 GB goal.
+and prints frames/s of each, their ratio, and the import's peak RSS against the 2 GB goal; then
+  frame storage  the first --compare decoded frames written as PNG (compress_level 1, what
+                 collected datasets use) vs raw RGB in Parquet with zstd (what imports use):
+                 write seconds, read seconds and bytes, side by side.
 """
 
 from __future__ import annotations
@@ -108,6 +111,43 @@ def decode_only(root: Path) -> int:
     return count
 
 
+def frame_storage(root: Path, count: int) -> dict[str, tuple[float, float, int]]:
+    """name -> (write s, read s, bytes) of ``count`` decoded frames stored as PNG and as RGB + zstd."""
+    import io
+
+    import av
+    from PIL import Image
+
+    video = sorted(root.glob("videos/*/chunk-*/file-*.mp4"))[0]
+    with av.open(str(video)) as container:
+        frames = [f.to_ndarray(format="rgb24") for _, f in zip(range(count), container.decode(video=0))]
+    height, width = frames[0].shape[:2]
+    out = {}
+    started = time.perf_counter()
+    pngs = []
+    for f in frames:
+        buffer = io.BytesIO()
+        Image.fromarray(f).save(buffer, format="PNG", compress_level=1)
+        pngs.append(buffer.getvalue())
+    buffer = io.BytesIO()
+    pq.write_table(pa.table({"png": pa.array(pngs, pa.binary())}), buffer)
+    write = time.perf_counter() - started
+    started = time.perf_counter()
+    [np.asarray(Image.open(io.BytesIO(v.as_py())).convert("RGB")) for v in pq.read_table(io.BytesIO(buffer.getvalue())).column(0)]
+    out["PNG (level 1)"] = (write, time.perf_counter() - started, len(buffer.getvalue()))
+    started = time.perf_counter()
+    rgb = pa.FixedSizeBinaryArray.from_buffers(pa.binary(height * width * 3), len(frames),
+                                               [None, pa.py_buffer(np.stack(frames).tobytes())])
+    buffer = io.BytesIO()
+    pq.write_table(pa.table({"rgb": rgb}), buffer, compression="zstd", compression_level=1)
+    write = time.perf_counter() - started
+    started = time.perf_counter()
+    column = pq.read_table(io.BytesIO(buffer.getvalue())).column(0).combine_chunks()
+    np.frombuffer(column.buffers()[1], np.uint8).reshape(len(frames), height, width, 3)
+    out["RGB + zstd 1"] = (write, time.perf_counter() - started, len(buffer.getvalue()))
+    return out
+
+
 def import_in_child(root: Path, store: Path) -> tuple[float, int]:
     """(seconds, peak RSS in bytes) of `pi2vec import lerobot` in a child process."""
     started = time.perf_counter()
@@ -126,6 +166,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=96)
     parser.add_argument("--length", type=int, default=500, help="frames per episode")
     parser.add_argument("--per-file", type=int, default=40, help="episodes per data/video file")
+    parser.add_argument("--compare", type=int, default=3000, help="frames in the PNG vs RGB+zstd comparison")
     parser.add_argument("--work", type=Path, default=None, help="where to write (default: a temporary folder)")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="pi2vec-import-bench-"))
@@ -145,6 +186,12 @@ def main() -> None:
     print(f"import      : {frames / import_seconds:8.0f} frames/s ({import_seconds:.1f} s, {rows / import_seconds:.0f} rows/s)")
     print(f"import / decode-only time: {import_seconds / decode_seconds:.2f}x")
     print(f"import peak RSS: {peak / 2**30:.2f} GiB (goal: within 2 GB)")
+    storage = frame_storage(root, args.compare)
+    print(f"\nframe storage, {args.compare} frames at {args.size} px: write s / read s / KB per frame")
+    for name, (write, read, size) in storage.items():
+        print(f"  {name:14s} {write:6.2f} / {read:6.2f} / {size / args.compare / 1e3:5.1f}")
+    (png_w, png_r, png_b), (raw_w, raw_r, raw_b) = storage.values()
+    print(f"  PNG / RGB+zstd: write {png_w / raw_w:.1f}x, read {png_r / raw_r:.1f}x, bytes {png_b / raw_b:.2f}x")
     sys.exit(0 if peak <= 2e9 else 1)
 
 

@@ -142,12 +142,14 @@ def checkpoint_member(checkpoint: str, base_setting: str, declared: dict[str, li
     """A checkpoint as a policy of the run: its sidecar, the setting of the cameras it declares, its
     declared returns. A bad sidecar is kept as the policy's error (it fails alone, later)."""
     is_spec = is_expert_spec(checkpoint)
-    metadata, cameras = {}, ()
+    metadata, cameras, inputs_key = {}, (), ""
     try:
         if not is_spec:
             metadata = read_sidecar(checkpoint)
             declared_shapes = declared_inputs(metadata, str(Path(checkpoint).with_suffix(".json")))
-            cameras = tuple(sorted(c for c in map(camera_of, declared_shapes[0] if declared_shapes else ()) if c))
+            if declared_shapes:
+                cameras = tuple(sorted(c for c in map(camera_of, declared_shapes[0]) if c))
+                inputs_key = sha256_json([metadata["inputs"], metadata.get("image_range")])
     except ValueError as error:
         metadata = {"sidecar_error": str(error)}
     with contextlib.suppress(FileNotFoundError, ValueError):
@@ -155,7 +157,8 @@ def checkpoint_member(checkpoint: str, base_setting: str, declared: dict[str, li
         if returns:
             metadata = {**metadata, "declared_returns": returns}
     return {"name": checkpoint if is_spec else Path(checkpoint).stem, "reference": checkpoint, "metadata": metadata,
-            "kind": "checkpoint", "measure": False, "setting": setting_name(base_setting, cameras)}
+            "kind": "checkpoint", "measure": False, "setting": setting_name(base_setting, cameras),
+            "inputs_key": inputs_key}
 
 
 def known_measurement(policy: dict, measured: dict | None) -> dict | None:
@@ -195,7 +198,7 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
     }
     actions = {
         p["policy_id"]: submit(ledger, act, store, refresh, store=store, reference=p["reference"], policy_id=p["policy_id"],
-                               dataset_path=dataset["path"], dataset_sha=dataset["sha"])
+                               dataset_path=dataset["path"], dataset_sha=dataset["sha"], inputs_key=p.get("inputs_key", ""))
         for p in policies
     }
     measured, acted = ledger.settle(measures), ledger.settle(actions)
@@ -231,8 +234,8 @@ def rankable_settings(policies: list[dict], folds: int) -> tuple[dict[str, list[
         if count < folds:
             left_out[f"setting {setting}"] = (
                 f"{count} measured of {len(group)} policies, and evaluation.folds = {folds} needs at least {folds}: "
-                "give measured returns (a sidecar's measured_return, `pi2vec add --returns returns.csv`, "
-                "`pi2vec measure`) or lower evaluation.folds")
+                "give measured returns (a sidecar's measured_return, or `pi2vec add --returns returns.csv`) "
+                "or lower evaluation.folds")
         else:
             kept[setting] = group
     return kept, left_out
@@ -350,16 +353,12 @@ def evaluation_stage(store: str, runs: dict[str, str], config: PipelineConfig, d
 
 @flow(name="report", validate_parameters=False)
 def report_stage(reports_root: str, runs: dict[str, str], evaluations: dict[str, dict], failures: dict[str, str]) -> tuple:
-    """One report per evaluated setting (reports/<run id>/)."""
+    """One report per evaluated setting (reports/<run id>/); setting -> directory, or its exception."""
     ledger = Ledger()
     futures = {setting: submit_uncached(report, reports_root=reports_root, run_id=runs[setting],
                                         evaluation={**evaluation, "failures": failures})
                for setting, evaluation in evaluations.items()}
-    directories = ledger.settle(futures)
-    for directory in directories.values():
-        if isinstance(directory, Exception):
-            raise directory
-    return directories, ledger.summary()
+    return ledger.settle(futures), ledger.summary()
 
 
 def setting_run_ids(run_id: str, settings: list[str], primary: str) -> dict[str, str]:
@@ -458,18 +457,26 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
         if not evaluations:
             raise next(iter(results.values()))
         with clock("report"):
-            directories, states = report_stage(reports_root, runs, evaluations, failures)
+            written, states = report_stage(reports_root, runs, evaluations, failures)
         ledger.merge(states)
+        for setting, directory in written.items():
+            if isinstance(directory, Exception):
+                failures[f"report of setting {setting}"] = str(directory)
+            else:
+                directories[setting] = directory
+        if not directories:
+            raise next(iter(written.values()))
     except BaseException:
         for sub_run in runs.values():
             catalog.finish_run(sub_run, "failed", None, ledger.summary(), clock.seconds)
         raise
-    for setting, sub_run in runs.items():
-        catalog.finish_run(sub_run, "completed" if setting in directories else "failed",
+    primary = next(s for s, r in runs.items() if r == run_id)
+    for setting in sorted(runs, key=lambda s: s == primary):  # the primary last: `rank` defaults to it
+        catalog.finish_run(runs[setting], "completed" if setting in directories else "failed",
                            str(directories[setting]) if setting in directories else None, ledger.summary(),
                            clock.seconds)
-    primary = next(s for s, r in runs.items() if r == run_id)
-    main = primary if primary in evaluations else next(iter(evaluations))
+    main = primary if primary in directories else next(iter(directories))
+    evaluations = {s: e for s, e in evaluations.items() if s in directories}
     return {"run_id": runs[main], "report_dir": str(directories[main]), "evaluation": evaluations[main],
             "evaluations": evaluations, "run_ids": runs, "report_dirs": {s: str(d) for s, d in directories.items()},
             "failures": failures, "notes": notes, "task_states": ledger.summary(), "dataset": dataset, "stage_seconds": clock.seconds}

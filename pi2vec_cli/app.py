@@ -458,6 +458,9 @@ def setting_of_checkpoint(catalog, checkpoint: str, state):
     else:
         rows = catalog.query("select task from policies where name = ?", [checkpoint])
     settings = {row[0] for row in rows}
+    if len(settings) > 1:
+        raise typer.BadParameter(f"{checkpoint} is a policy of several settings ({', '.join(sorted(settings))}): "
+                                 "pass --setting", param_hint="CHECKPOINT")
     if state.task in settings or not settings:
         return state
     for setting in catalog.settings():

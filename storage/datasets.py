@@ -95,9 +95,13 @@ def frame_column(schema: pa.Schema) -> tuple[str, tuple[int, int] | None]:
         metadata = schema.metadata or {}
         try:
             shape = (int(metadata[b"height"]), int(metadata[b"width"]))
-        except KeyError:
+        except (KeyError, ValueError):
             raise DatasetIntegrityError("an images file with an 'rgb' column needs 'height' and 'width' in its "
                                         "Parquet schema metadata (docs/DATA.md)") from None
+        kind = schema.field("rgb").type
+        if not pa.types.is_fixed_size_binary(kind) or kind.byte_width != shape[0] * shape[1] * 3:
+            raise DatasetIntegrityError(f"column 'rgb' is {kind}; with height {shape[0]} and width {shape[1]} it must "
+                                        f"be fixed_size_binary[{shape[0] * shape[1] * 3}] (uint8 RGB, row-major)")
         return "rgb", shape
     if "png" in schema.names:
         return "png", None
@@ -112,7 +116,13 @@ def decode_frames(column: pa.Array, kind: str, shape: tuple[int, int] | None) ->
         size = shape[0] * shape[1] * 3
         start = column.offset * size
         return data[start:start + len(column) * size].reshape(len(column), shape[0], shape[1], 3).copy()
-    return np.stack([decode_png(v) for v in column.to_pylist()])
+    try:
+        frames = [decode_png(v) for v in column.to_pylist()]
+    except OSError as error:  # PIL's UnidentifiedImageError included
+        raise DatasetIntegrityError(f"a frame is not a readable PNG ({error})") from None
+    if len({f.shape for f in frames}) > 1:
+        raise DatasetIntegrityError(f"frames of different sizes in one camera: {sorted({f.shape for f in frames})}")
+    return np.stack(frames)
 
 
 def read_images(path: str | Path, camera: str, rows: np.ndarray | None = None) -> np.ndarray:

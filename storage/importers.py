@@ -30,7 +30,8 @@ import pyarrow.parquet as pq
 
 from pi2vec_core.domains import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_of
 from pi2vec_core.domains.imported import DatasetImportError, ImportedDomain
-from storage.datasets import FORMAT_VERSION, MANIFEST, decode_frames, frame_column, read_manifest, verify_dataset
+from storage.datasets import (FORMAT_VERSION, MANIFEST, DatasetIntegrityError, decode_frames, frame_column,
+                              read_manifest, verify_dataset)
 from storage.files import atomic_directory, sha256_file, sha256_json, write_json
 from storage.import_names import write_import_entry
 
@@ -116,8 +117,12 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
     final = Path(store) / "datasets" / key
     cached = (final / MANIFEST).is_file()
     if cached:
-        verify_dataset(final)
-    else:
+        try:
+            verify_dataset(final)
+        except DatasetIntegrityError:  # the store's copy was damaged: set it aside, import again
+            final.rename(final.with_name(f".{final.name}.damaged-{time.time_ns()}"))
+            cached = False
+    if not cached:
         domain = READERS[kind](path)
         started, rows = time.perf_counter(), 0
         with atomic_directory(final) as temp:
@@ -332,7 +337,7 @@ def read_lerobot(path: Path) -> ImportedDomain:
 def _lerobot_episode(index, states, actions, rewards, video_parts, fps, source) -> Iterator[EpisodeChunk]:
     """One LeRobot episode in chunks: N frames are N rows (the last row's action and reward are dropped,
     the layout's last row holds s_T only); frames are pulled from each camera's decoder in order, and
-    each must fall inside the episode's [from_timestamp, to_timestamp)."""
+    frame i must sit at from_timestamp + i / fps (within half a frame) and before to_timestamp."""
     n = len(states)
     for start in range(0, n, CHUNK_ROWS):
         stop = min(start + CHUNK_ROWS, n)
@@ -343,10 +348,12 @@ def _lerobot_episode(index, states, actions, rewards, video_parts, fps, source) 
                 item = next(decoder, None)
                 if item is None:
                     break  # the video ran out before the episode did: the validator names it
-                if not begin - 0.5 / fps <= item[0] < end + 0.5 / fps:
+                expected = begin + (start + len(taken)) / fps
+                if abs(item[0] - expected) >= 0.5 / fps or item[0] >= end - 0.5 / fps:
                     raise DatasetImportError(
-                        f"{source}: episode {index}: camera {key!r} frame at {item[0]:.3f} s lies outside the "
-                        f"episode's [{begin:.3f}, {end:.3f}) s: the video and meta/episodes disagree")
+                        f"{source}: episode {index}: camera {key!r} frame {start + len(taken)} is at {item[0]:.3f} s, "
+                        f"expected {expected:.3f} s within the episode's [{begin:.3f}, {end:.3f}) s: the video "
+                        "and meta/episodes disagree (a dropped or extra frame?)")
                 taken.append(item[1])
             frames[_camera_name(key)] = np.stack(taken) if taken else np.zeros((0, 1, 1, 3), np.uint8)
         is_last = np.zeros(stop - start, bool)
@@ -383,7 +390,10 @@ def read_own_parquet(path: Path) -> ImportedDomain:
         first = next(pq.ParquetFile(file).iter_batches(batch_size=1, columns=[kind]), None)
         if first is None or first.num_rows == 0:
             raise DatasetImportError(f"{source}: {file} holds no frames")
-        cameras[file.stem] = decode_frames(first.column(0), kind, shape).shape[1:3]
+        try:
+            cameras[file.stem] = decode_frames(first.column(0), kind, shape).shape[1:3]
+        except (ValueError, OSError) as error:
+            raise DatasetImportError(f"{source}: {file}: the first frame cannot be decoded ({error})") from None
     spec = DatasetSpec(schema.field("observation").type.list_size, schema.field("action").type.list_size,
                        cameras, None, has_reward)
     columns = [c for c in ("episode", "observation", "action", "reward", "is_last", "is_terminal") if c in schema.names]
@@ -401,7 +411,11 @@ def read_own_parquet(path: Path) -> ImportedDomain:
                     more = next(stream, None)
                     if more is None:
                         break
-                    pending[camera].append(decode_frames(more.column(0), *frame_columns[camera]))
+                    try:
+                        pending[camera].append(decode_frames(more.column(0), *frame_columns[camera]))
+                    except (ValueError, OSError) as error:
+                        raise DatasetImportError(f"{source}: images/{camera}.parquet: a frame cannot be decoded "
+                                                 f"({type(error).__name__}: {error})") from None
                 held = np.concatenate(pending[camera]) if pending[camera] else np.zeros((0, 1, 1, 3), np.uint8)
                 frames[camera], pending[camera] = held[:n], [held[n:]]
             episode = get["episode"].to_numpy()
@@ -411,8 +425,8 @@ def read_own_parquet(path: Path) -> ImportedDomain:
             actions = get["action"].flatten().to_numpy().reshape(n, -1).astype(np.float32)
             rewards = (get["reward"].to_numpy(zero_copy_only=False).astype(np.float32) if has_reward
                        else np.zeros(n, np.float32))
-            # a batch can span episodes: cut it at episode changes
-            cuts = np.flatnonzero(np.diff(episode)) + 1
+            # a batch can span episodes: cut it at episode changes and after every last row
+            cuts = np.union1d(np.flatnonzero(np.diff(episode)) + 1, np.flatnonzero(is_last[:-1]) + 1)
             for lo, hi in zip([0, *cuts], [*cuts, n]):
                 yield EpisodeChunk(int(episode[lo]), states[lo:hi], actions[lo:hi], rewards[lo:hi], is_last[lo:hi],
                                    is_terminal[lo:hi], {c: f[lo:hi] for c, f in frames.items()})

@@ -28,7 +28,7 @@ def read_returns_csv(path: str | Path) -> dict[Path, list[float]]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"returns file {str(path)!r} does not exist: check the path")
-    with open(path, newline="") as handle:
+    with open(path, newline="", encoding="utf-8-sig") as handle:  # -sig: spreadsheets write a BOM
         reader = csv.DictReader(handle)
         header = [h.strip() for h in (reader.fieldnames or [])]
         missing = [c for c in REQUIRED if c not in header]

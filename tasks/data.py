@@ -9,8 +9,7 @@ from __future__ import annotations
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig, rollout
-from pi2vec_core.policies import load_policy
+from pi2vec_core.domains.metaworld.collection import DatasetConfig, MetaworldSimulator
 from pi2vec_core.domains.metaworld.zoo import ZooConfig, make_zoo
 from storage.collected_datasets import write_dataset
 from storage.datasets import dataset_spec, read_manifest, verify_dataset
@@ -67,7 +66,6 @@ def build_zoo(store: str, zoo: dict) -> list[dict]:
 
 @task(name="measure-return")
 def measure_return(reference: str, policy_id: str, env_task: str, episodes: int, seed: int, max_episode_steps: int) -> dict:
-    """Ground truth: mean return, standard error, success rate and each return of seeded online episodes."""
-    result = rollout(load_policy(reference), env_task, episodes, seed, max_episode_steps)
-    return {"mean_return": result.mean_return, "stderr": result.stderr, "success_rate": result.success_rate,
-            "episode_returns": list(result.returns)}
+    """Ground truth from the domain's simulator: mean return, standard error, success rate and each
+    return of seeded online episodes."""
+    return MetaworldSimulator(env_task).measure(reference, episodes, seed, max_episode_steps)

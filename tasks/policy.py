@@ -34,9 +34,12 @@ def training_slot() -> threading.BoundedSemaphore:
 
 
 @task(name="act")
-def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_sha: str) -> dict:
+def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_sha: str, inputs_key: str = "") -> dict:
     """π(s) on every dataset state, fed exactly the inputs the policy declares (validated on a probe
-    batch of the dataset first: a missing camera or a wrong shape fails here, alone)."""
+    batch of the dataset first: a missing camera or a wrong shape fails here, alone).
+
+    ``inputs_key``: a hash of the sidecar's declared inputs and image range ("" for none), so that
+    editing them recomputes the actions (the checkpoint's bytes, its identity, did not change)."""
     manifest = read_manifest(dataset_path)
     spec = dataset_spec(manifest)
     probe = next(input_batches(dataset_path, spec.inputs(), PROBE_BATCH, rows=PROBE_BATCH))
@@ -45,7 +48,7 @@ def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_s
     actions = np.concatenate(chunks)
     if not np.isfinite(actions).all():
         raise ValueError(f"policy {reference!r} returned NaN/inf actions on dataset states: the checkpoint is broken")
-    out = Path(store) / "actions" / policy_id / f"{manifest['key']}.parquet"
+    out = Path(store) / "actions" / policy_id / f"{manifest['key']}{'-' + inputs_key[:12] if inputs_key else ''}.parquet"
     return {"path": str(out), "sha": write_matrix(out, actions, "action", {"policy": policy_id})}
 
 

@@ -4,6 +4,7 @@ Minari dataset (minari's own DataCollector around a gymnasium MuJoCo env that re
 from __future__ import annotations
 
 import json
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,8 @@ def frame_pattern(step: int, camera: int, size: int) -> np.ndarray:
     return np.clip(frame, 0, 255).astype(np.uint8)
 
 
-def encode_mp4(path: Path, frames: list[np.ndarray], fps: int) -> None:
+def encode_mp4(path: Path, frames: list[np.ndarray], fps: int, indices: list[int] | None = None) -> None:
+    """H.264 in MP4; ``indices``: each frame's time in frames (default 0, 1, 2...; a gap = a dropped frame)."""
     import av
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -28,8 +30,11 @@ def encode_mp4(path: Path, frames: list[np.ndarray], fps: int) -> None:
         stream.height, stream.width = frames[0].shape[:2]
         stream.pix_fmt = "yuv420p"
         stream.options = {"crf": "18"}
-        for frame in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(frame, format="rgb24")):
+        stream.codec_context.time_base = Fraction(1, fps)
+        for i, frame in enumerate(frames):
+            video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+            video_frame.pts, video_frame.time_base = (indices[i] if indices else i), Fraction(1, fps)
+            for packet in stream.encode(video_frame):
                 container.mux(packet)
         for packet in stream.encode():
             container.mux(packet)
@@ -45,8 +50,9 @@ def lerobot_episode_arrays(episode: int, length: int, state_dim: int, action_dim
 
 def write_lerobot_dataset(root: Path, episodes: int = 3, length: int = 20, cameras=("corner", "topview"),
                           size: int = 32, fps: int = 10, state_dim: int = 4, action_dim: int = 2,
-                          reward: bool = True) -> Path:
-    """A LeRobot v3 dataset: every episode in one data file and one MP4 per camera."""
+                          reward: bool = True, drop_frame: int | None = None) -> Path:
+    """A LeRobot v3 dataset: every episode in one data file and one MP4 per camera
+    (``drop_frame``: that frame of episode 0 is missing from the videos, as a faulty recorder does)."""
     columns = {k: [] for k in ("observation.state", "action", "timestamp", "frame_index", "episode_index", "index",
                                "task_index", "next.reward", "next.done")}
     meta = {k: [] for k in ("episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index",
@@ -88,7 +94,9 @@ def write_lerobot_dataset(root: Path, episodes: int = 3, length: int = 20, camer
     (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     pq.write_table(pa.table(meta), root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     for c in cameras:
-        encode_mp4(root / "videos" / f"observation.images.{c}" / "chunk-000" / "file-000.mp4", videos[c], fps)
+        kept = [i for i in range(len(videos[c])) if i != drop_frame]
+        encode_mp4(root / "videos" / f"observation.images.{c}" / "chunk-000" / "file-000.mp4",
+                   [videos[c][i] for i in kept], fps, kept)
     features = {"observation.state": {"dtype": "float32", "shape": [state_dim], "names": None},
                 "action": {"dtype": "float32", "shape": [action_dim], "names": None},
                 "timestamp": {"dtype": "float32", "shape": [1]}, "episode_index": {"dtype": "int64", "shape": [1]},

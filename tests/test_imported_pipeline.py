@@ -4,6 +4,8 @@ torch.export programs) with no built-in zoo, declares the measured returns in a 
 and gets metrics and a ranking of the unmeasured checkpoints, per camera setting."""
 
 
+import json
+
 import pytest
 from prefect.testing.utilities import prefect_test_harness
 from typer.testing import CliRunner
@@ -141,6 +143,18 @@ def test_a_rerun_reuses_everything_and_a_reimport_is_a_cache_hit(workspace, adde
     assert ran <= 4 + 3 * 2, output
 
 
+def test_editing_a_sidecars_inputs_recomputes_that_policys_actions(workspace, added):
+    sidecar = workspace / "checkpoints" / "camera-3.json"
+    values = json.loads(sidecar.read_text())
+    actions = workspace / "store" / "actions"
+    before = {p.name for p in actions.rglob("*.parquet")}
+    sidecar.write_text(json.dumps({**values, "image_range": [-1.0, 1.0]}))  # same bytes, other inputs
+    result, output = cli("run", "--config", workspace / "pi2vec.toml", "--store", workspace / "store",
+                         "--reports", workspace / "reports")
+    assert result.exit_code == 0, output
+    assert len({p.name for p in actions.rglob("*.parquet")} - before) == 1  # camera-3's actions, recomputed
+
+
 def test_a_bad_sidecar_or_a_missing_camera_fails_that_checkpoint_alone(workspace, added):
     checkpoints = workspace / "checkpoints"
     bad_return = save_camera_policy(checkpoints / "camera-typo.pt2", seed=30, sidecar={"measured_return": "abc"})
@@ -163,3 +177,25 @@ def test_a_bad_returns_csv_records_nothing(workspace, added):
                          workspace / "store")
     assert result.exit_code == 2 and "line 3: field 'return' is 'n/a', not a finite number" in output, output
     assert Catalog(workspace / "store").query("select * from declared_returns order by policy_id") == before
+
+
+def test_a_minari_dataset_and_checkpoints_listed_in_the_config(tmp_path):
+    from dataset_files import write_minari_dataset
+
+    source = write_minari_dataset(tmp_path / "minari", episodes=4, steps=25, size=32)
+    store = tmp_path / "store"
+    result, output = cli("import", "minari", source, "--name", "pendulum", "--store", store)
+    assert result.exit_code == 0 and "cameras: pixels 32x32" in output, output
+    checkpoints = []
+    for i in range(5):  # three measured in their sidecars, two to rank
+        sidecar = {"measured_return": float(5 * i)} if i < 3 else None
+        checkpoints.append(str(save_state_policy(tmp_path / f"pendulum-{i}.pt", seed=i, action_dim=1, gain=1 + i,
+                                                 sidecar=sidecar)))
+    config = tmp_path / "pendulum.toml"
+    listed = "checkpoints = [" + ", ".join(f'"{c}"' for c in checkpoints) + "]\n"  # top-level: before any table
+    config.write_text(listed + CONFIG.replace('imported = "robot"', 'imported = "pendulum"'))
+    result, output = cli("run", "--config", config, "--store", store, "--reports", tmp_path / "reports")
+    assert result.exit_code == 0, output
+    assert "on pendulum: 3 measured policies" in output and "| FQE (OPE) |" in output
+    ranked = output.split("predicted ranking")[1]
+    assert "pendulum-3" in ranked and "pendulum-4" in ranked and "pendulum-0 (0.0)" in ranked

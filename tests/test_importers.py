@@ -173,3 +173,60 @@ def test_bad_sources_and_names(tmp_path, lerobot):
         import_dataset(tmp_path, "lerobot", old, "x")
     with pytest.raises(DatasetImportError, match="has no steps.parquet"):
         import_dataset(tmp_path, "parquet", old, "x")
+
+
+def test_a_dropped_video_frame_is_caught_where_it_happens(tmp_path):
+    path = write_lerobot_dataset(tmp_path / "logs", episodes=3, length=10, cameras=("corner",), size=16, drop_frame=4)
+    with pytest.raises(DatasetImportError, match=r"episode 0: camera 'observation.images.corner' frame 4 is at "
+                                                 r"0.500 s, expected 0.400 s"):
+        import_dataset(tmp_path / "store", "lerobot", path, "x")
+
+
+def _own_layout(tmp_path, lerobot) -> Path:
+    source = Path(import_dataset(tmp_path / "first", "lerobot", lerobot, "robot")["path"])
+    layout = tmp_path / "layout"
+    shutil.copytree(source, layout)
+    (layout / "manifest.json").unlink()
+    return layout
+
+
+def test_own_layout_rejects_reused_episode_ids_and_a_bad_rgb_column(tmp_path, lerobot):
+    layout = _own_layout(tmp_path, lerobot)
+    table = pq.read_table(layout / "steps.parquet")
+    episodes = table.column("episode").to_numpy().copy()
+    episodes[episodes == 2] = 0  # a counter that reset
+    pq.write_table(table.set_column(0, "episode", pa.array(episodes)), layout / "steps.parquet")
+    with pytest.raises(DatasetImportError, match="episode 0: appears again after its last row"):
+        import_dataset(tmp_path / "store", "parquet", layout, "x")
+    layout = _own_layout(tmp_path / "again", lerobot)
+    frames = pq.read_table(layout / "images" / "corner.parquet")
+    schema = frames.schema.with_metadata({"height": "32", "width": "16"})  # says 32x16, holds 32x32
+    pq.write_table(pa.Table.from_arrays(frames.columns, schema=schema), layout / "images" / "corner.parquet")
+    with pytest.raises(DatasetImportError, match=r"must be fixed_size_binary\[1536\]"):
+        import_dataset(tmp_path / "store", "parquet", layout, "x")
+
+
+def test_a_damaged_copy_in_the_store_is_imported_again(tmp_path, lerobot):
+    first = import_dataset(tmp_path / "store", "lerobot", lerobot, "robot")
+    steps = Path(first["path"]) / "steps.parquet"
+    steps.write_bytes(steps.read_bytes()[:-10])
+    again = import_dataset(tmp_path / "store", "lerobot", lerobot, "robot")
+    assert not again["cached"] and verify_dataset(again["path"])["rows"] == 60
+
+
+def test_returns_csv_is_checked_whole(tmp_path):
+    from storage.returns_csv import ReturnsFileError, read_returns_csv
+
+    (tmp_path / "a.pt").write_bytes(b"x")
+    good = tmp_path / "good.csv"
+    good.write_text("\ufeffcheckpoint,return\na.pt,1.5\na.pt,2.5\n", encoding="utf-8")  # a spreadsheet's BOM
+    assert read_returns_csv(good) == {(tmp_path / "a.pt").resolve(): [1.5, 2.5]}
+    for text, message in (("path,value\na.pt,1\n", r"no column\(s\) \['checkpoint', 'return'\]"),
+                          ("checkpoint,return\n", "holds no rows"),
+                          ("checkpoint,return\na.pt,inf\n", "line 2: field 'return' is 'inf'"),
+                          ("checkpoint,return\n,3\n", "line 2: field 'checkpoint' is empty"),
+                          ("checkpoint,return\nb.pt,3\n", r"line 2: checkpoint 'b.pt' does not exist")):
+        bad = tmp_path / "bad.csv"
+        bad.write_text(text)
+        with pytest.raises(ReturnsFileError, match=message):
+            read_returns_csv(bad)

@@ -28,6 +28,7 @@ class ChunkValidator:
         self.rows = self.episodes = 0
         self._open_episode: int | None = None  # episode whose last row has not come yet
         self._open_rows = 0
+        self._closed: set[int] = set()
 
     def _fail(self, episode: int, problem: str) -> None:
         raise DatasetImportError(f"{self.source}: episode {episode}: {problem}")
@@ -36,6 +37,8 @@ class ChunkValidator:
         n, episode = len(chunk), chunk.episode
         if n == 0:
             self._fail(episode, "an empty chunk (an episode with no frames?)")
+        if episode in self._closed:
+            self._fail(episode, "appears again after its last row (episode ids must be unique: renumber them)")
         if self._open_episode is not None and episode != self._open_episode:
             self._fail(self._open_episode, f"ends without a last frame before episode {episode} starts "
                        "(episode boundaries are broken: is_last / episode_index)")
@@ -74,6 +77,7 @@ class ChunkValidator:
             if self._open_rows < 2:
                 self._fail(episode, "has a single frame: an episode needs at least one transition")
             self._open_episode, self._open_rows = None, 0
+            self._closed.add(episode)
             self.episodes += 1
         else:
             self._open_episode = episode

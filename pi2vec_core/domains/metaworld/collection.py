@@ -219,3 +219,15 @@ def rollout(policy, task: str, episodes: int, seed: int, max_episode_steps: int 
     values = np.asarray(returns)
     stderr = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
     return RolloutResult(float(values.mean()), stderr, float(np.mean(successes)), tuple(returns))
+
+
+class MetaworldSimulator:
+    """The Metaworld domain's ``Simulator``: ground truth by seeded rollouts of state-only policies."""
+
+    def __init__(self, task: str):
+        self.task = check_task(task)
+
+    def measure(self, reference: str, episodes: int, seed: int, max_episode_steps: int) -> dict:
+        result = rollout(load_policy(reference), self.task, episodes, seed, max_episode_steps)
+        return {"mean_return": result.mean_return, "stderr": result.stderr, "success_rate": result.success_rate,
+                "episode_returns": list(result.returns)}
