@@ -199,3 +199,14 @@ def test_a_minari_dataset_and_checkpoints_listed_in_the_config(tmp_path):
     assert "on pendulum: 3 measured policies" in output and "| FQE (OPE) |" in output
     ranked = output.split("predicted ranking")[1]
     assert "pendulum-3" in ranked and "pendulum-4" in ranked and "pendulum-0 (0.0)" in ranked
+
+
+def test_settings_with_too_few_measured_policies_are_left_out_alone():
+    from flows.pipeline import rankable_settings
+
+    policies = [{"task": "robot", "measured_return": 1.0}, {"task": "robot", "measured_return": 2.0},
+                {"task": "robot", "measured_return": None}, {"task": "robot@wrist", "measured_return": 3.0},
+                {"task": "robot@wrist", "measured_return": None}]
+    kept, left_out = rankable_settings(policies, folds=2)
+    assert list(kept) == ["robot"] and len(kept["robot"]) == 3
+    assert "1 measured of 2 policies, and evaluation.folds = 2 needs at least 2" in left_out["setting robot@wrist"]
