@@ -47,7 +47,7 @@ def markdown(run_id: str, evaluation: dict) -> str:
         lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
                       f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out measured returns "
                       f"(mean width {calibrated['mean_width']:.1f})."]
-    lines += ["", "![predicted vs true](scatter.png)", "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
+    lines += ["", "![predicted vs true](scatter.png)", "", OWN_SCALE_NOTE, "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
     if evaluation["ranking"]:
         lines += ["| rank | checkpoint | predicted return | GP mean [interval] | nearest measured | note | representation |",
                   "|---|---|---|---|---|---|---|"]
@@ -85,7 +85,7 @@ def html_page(run_id: str, evaluation: dict) -> str:
         "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
         "td,th{border:1px solid #ccc;padding:4px 8px}</style></head><body>"
         f"<h1>pi2vec run {html.escape(run_id)}</h1><p>Setting: {html.escape(evaluation['setting'])}</p>"
-        f"<table><tr>{head}</tr>{body}</table><img src='scatter.png'><img src='metrics.png'>"
+        f"<table><tr>{head}</tr>{body}</table><img src='scatter.png'><p>{OWN_SCALE_NOTE}</p><img src='metrics.png'>"
         f"<h2>Predicted ranking of unmeasured checkpoints</h2><table><tr><th>rank</th><th>checkpoint</th>"
         f"<th>predicted return</th><th>GP mean [interval]</th><th>nearest measured</th><th>note</th>"
         f"<th>representation</th></tr>{ranking}</table>{failed}</body></html>"
@@ -98,19 +98,29 @@ def _save(figure, path: Path) -> None:
     plt.close(figure)
 
 
+OWN_SCALE_NOTE = ("FQE and fully-offline panels plot each estimate on its own scale (a discounted value, not a "
+                  "return, so it cannot sit on the diagonal): read their ranking, not their level.")
+
+
 def scatter_figure(evaluation: dict, path: Path) -> None:
+    """Held-out prediction against the measured return, one panel per representation. OPE estimates
+    (FQE, fully offline) keep their own y scale, marked as such: on the returns' scale they sit flat."""
     rows = [r for r in evaluation["rows"] if r["oof"]]
     columns = min(4, len(rows))
     lines = (len(rows) + columns - 1) // columns
-    figure, axes = plt.subplots(lines, columns, figsize=(3.2 * columns, 3.0 * lines), squeeze=False)
+    figure, axes = plt.subplots(lines, columns, figsize=(3.4 * columns, 3.3 * lines), squeeze=False,
+                                layout="constrained")
     values = evaluation["values"]
+    low, high = min(values), max(values)
     for axis, row in zip(axes.flat, rows):
         axis.scatter(values, row["oof"], s=14)
-        low, high = min(values), max(values)
-        axis.plot([low, high], [low, high], color="grey", linewidth=0.8)
-        axis.set_title(row["representation"], fontsize=9)
+        own_scale = row.get("scale") == "estimate"
+        if not own_scale:
+            axis.plot([low, high], [low, high], color="grey", linewidth=0.8)
+        axis.set_title(row["representation"] + (" (own scale)" if own_scale else ""), fontsize=9)
         axis.set_xlabel("true return", fontsize=8)
-        axis.set_ylabel("predicted (held out)", fontsize=8)
+        axis.set_ylabel("estimate (own scale)" if own_scale else "predicted (held out)", fontsize=8)
+        axis.tick_params(labelsize=7)
     for axis in list(axes.flat)[len(rows):]:
         axis.axis("off")
     figure.suptitle(f"{evaluation['setting']}: predicted vs true", fontsize=10)

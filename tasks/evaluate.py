@@ -95,7 +95,8 @@ def evaluate(
         for p, value in zip(measured, result.predictions[0]):
             predictions.append((p["policy_id"], name, float(value), True))
         rows.append({"representation": name, **{m: vars(result.summary[m]) for m in METRICS},
-                     "oof": [float(v) for v in result.predictions[0]], "chosen": list(result.chosen)})
+                     "oof": [float(v) for v in result.predictions[0]], "chosen": list(result.chosen),
+                     "scale": "estimate" if name in unfitted else "return"})
     selection_config = SelectionConfig(**(selection or {}))
     counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
     ranking = []
@@ -118,7 +119,7 @@ def evaluate(
             metrics.append((gp_name, setting, metric, s.mean, s.low, s.high, s.folds))
         metrics.append((gp_name, setting, "coverage", checked.coverage, None, None, checked.cv.predictions.size))
         rows.append({"representation": gp_name, **{m: vars(checked.cv.summary[m]) for m in METRICS},
-                     "oof": [float(v) for v in checked.cv.predictions[0]], "chosen": []})
+                     "oof": [float(v) for v in checked.cv.predictions[0]], "chosen": [], "scale": "return"})
         calibrated = {"representation": chosen, "coverage": checked.coverage, "level": checked.level,
                       "predictions": int(checked.cv.predictions.size), "mean_width": checked.mean_width}
     catalog.write_results(run_id, predictions, metrics)

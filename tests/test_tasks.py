@@ -142,6 +142,9 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     directory = Path(report.fn(str(tmp_path / "reports"), "run-1", result))
     assert {"report.md", "report.html", "scatter.png", "metrics.png"} <= {p.name for p in directory.iterdir()}
     assert "π2vec BEST-φ" in (directory / "report.md").read_text()
+    scales = {row["representation"]: row["scale"] for row in result["rows"]}
+    assert scales["FQE (OPE)"] == "estimate" and scales["Actions"] == scales["π2vec BEST-φ"] == "return"
+    assert "plot each estimate on its own scale" in (directory / "report.md").read_text()
     json.dumps(result)  # task results stay small and serialisable
 
 
