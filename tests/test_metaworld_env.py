@@ -69,3 +69,38 @@ def test_scripted_expert_rollout_succeeds_and_reports_ground_truth():
     assert again == result
     with pytest.raises(ValueError, match="at least one episode"):
         rollout(load_policy("expert:button-press-v3"), "button-press-v3", episodes=0, seed=0)
+
+
+class CameraSpy:
+    """A camera-input policy that records what each step shows it and moves the gripper steadily."""
+
+    inputs = {"observation.state": (39,), "observation.images.corner": (3, 24, 24)}
+
+    def __init__(self):
+        self.batches = []
+
+    def act_on(self, batch):
+        self.batches.append({k: v.copy() for k, v in batch.items()})
+        return np.tile(np.array([[0.5, 0.5, -0.5, 0.0]], np.float32), (len(batch["observation.state"]), 1))
+
+
+def test_a_camera_policy_is_rolled_out_on_the_frames_it_declares():
+    spy = CameraSpy()
+    result = rollout(spy, "button-press-v3", episodes=1, seed=0, max_episode_steps=12)
+    assert len(spy.batches) == 12 and np.isfinite(result.mean_return)
+    first, last = spy.batches[0], spy.batches[-1]
+    assert set(first) == {"observation.state", "observation.images.corner"}
+    assert first["observation.images.corner"].shape == (1, 24, 24, 3)
+    assert first["observation.images.corner"].dtype == np.uint8
+    assert not np.array_equal(first["observation.images.corner"], last["observation.images.corner"])  # it moved
+
+
+def test_a_pt2_camera_checkpoint_is_measured_by_the_simulator(tmp_path):
+    from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
+    from user_policies import save_camera_policy
+
+    path = save_camera_policy(tmp_path / "cam.pt2", seed=0, camera="corner", size=24, state_dim=39, action_dim=4)
+    simulator = MetaworldSimulator("button-press-v3")
+    first = simulator.measure(str(path), episodes=2, seed=0, max_episode_steps=10)
+    again = simulator.measure(str(path), episodes=2, seed=0, max_episode_steps=10)
+    assert len(first["episode_returns"]) == 2 and first == again  # seeded: reproducible

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pi2vec_core.domains.metaworld.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
+from pi2vec_core.domains import STATE_INPUT, camera_of, image_input
 from pi2vec_core.policies import load_policy
 
 
@@ -201,17 +202,35 @@ class RolloutResult:
     returns: tuple[float, ...]
 
 
+def camera_inputs(policy) -> tuple[tuple[str, ...], int]:
+    """(cameras, render side) a policy's declared inputs need: none for a state-only policy."""
+    shapes = {camera_of(name): shape for name, shape in getattr(policy, "inputs", {}).items() if camera_of(name)}
+    return tuple(sorted(shapes)), max((max(shape[1:]) for shape in shapes.values()), default=0)
+
+
 def rollout(policy, task: str, episodes: int, seed: int, max_episode_steps: int = MAX_EPISODE_STEPS) -> RolloutResult:
-    """Run ``policy`` (``act([B, 39]) -> [B, 4]``) for ``episodes`` seeded episodes, no rendering."""
+    """Run ``policy`` for ``episodes`` seeded episodes. A state-only policy acts on the 39-d observation
+    with no rendering; a camera-input one (``act_on``) also gets each declared camera rendered at every
+    step (at its declared side; it resizes to its exact size)."""
     if episodes < 1:
         raise ValueError(f"episodes={episodes}: a rollout needs at least one episode")
-    env = MetaworldEnv(EnvConfig(task, max_episode_steps=max_episode_steps), render=False)
+    cameras, side = camera_inputs(policy)
+    config = EnvConfig(task, cameras=cameras, resolution=side, max_episode_steps=max_episode_steps) if cameras \
+        else EnvConfig(task, max_episode_steps=max_episode_steps)
+    env = MetaworldEnv(config, render=bool(cameras))
+    if cameras:
+        def act(observation):
+            views = dict(zip(cameras, env.render()))
+            return policy.act_on({STATE_INPUT: observation[None],
+                                  **{image_input(c): views[c][None] for c in cameras}})[0]
+    else:
+        def act(observation):
+            return policy.act(observation[None])[0]
     returns, successes = [], []
     try:
         for index in range(episodes):
-            _, _, rewards, success, _ = run_episode(
-                env, lambda o: policy.act(o[None])[0], episode_seed(seed, 10_000, index), max_episode_steps, False
-            )
+            _, _, rewards, success, _ = run_episode(env, act, episode_seed(seed, 10_000, index), max_episode_steps,
+                                                    False)
             returns.append(float(rewards.sum()))
             successes.append(bool(success.any()))
     finally:
@@ -222,7 +241,8 @@ def rollout(policy, task: str, episodes: int, seed: int, max_episode_steps: int 
 
 
 class MetaworldSimulator:
-    """The Metaworld domain's ``Simulator``: ground truth by seeded rollouts of state-only policies."""
+    """The Metaworld domain's ``Simulator``: ground truth by seeded rollouts (rendering the cameras a
+    camera-input policy declares)."""
 
     def __init__(self, task: str):
         self.task = check_task(task)
