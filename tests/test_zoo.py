@@ -53,3 +53,26 @@ def test_zoo_returns_spread_like_the_papers(zoo):
 def test_read_zoo_of_an_empty_directory_says_what_to_do(tmp_path):
     with pytest.raises(FileNotFoundError, match="make the zoo first"):
         read_zoo(tmp_path)
+
+
+def test_a_camera_zoo_is_one_family_of_pt2_checkpoints_the_pipeline_and_simulator_accept(tmp_path):
+    import json
+
+    from pi2vec_core.domains.metaworld.camera_zoo import CameraBCRun, CameraZooConfig, make_camera_zoo
+    from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
+
+    config = CameraZooConfig(task="button-press-v3", camera="topview", resolution=16, demos=2, demo_horizon=20,
+                             runs=(CameraBCRun(4, 2, 2, 0, (5, 60)),), untrained=1)
+    paths = make_camera_zoo(config, tmp_path / "zoo")
+    assert [p.name for p in paths] == ["cnn4x2-ep2-seed0-step5.pt2", "cnn4x2-ep2-seed0-step60.pt2",
+                                       "untrained-seed0.pt2"] and config.size == 3
+    sidecar = json.loads(paths[1].with_suffix(".json").read_text())
+    assert sidecar["inputs"] == {"observation.state": [39], "observation.images.topview": [3, 16, 16]}
+    assert sidecar["kind"] == "behaviour_cloning" and sidecar["steps"] == 60
+    identities = {load_policy(str(p), probe=None).identity for p in paths}
+    assert len(identities) == 3
+    mtimes = [p.stat().st_mtime_ns for p in paths]
+    assert make_camera_zoo(config, tmp_path / "zoo") == paths  # resumed: nothing retrained or rewritten
+    assert [p.stat().st_mtime_ns for p in paths] == mtimes
+    measured = MetaworldSimulator("button-press-v3").measure(str(paths[1]), episodes=1, seed=0, max_episode_steps=10)
+    assert np.isfinite(measured["mean_return"])

@@ -1,0 +1,93 @@
+"""The paper's setting on CPU: camera-policy zoos per (task, camera), then every representation.
+
+    .venv/bin/python bench/camera_study.py [--tasks T ...] [--cameras C ...] [--episodes 3] [--store DIR]
+
+Per setting (default: the paper's 4 Metaworld tasks × 3 views = 12):
+  1. zoo      12 CNN policies that see that camera and the state (pi2vec_core/domains/metaworld/
+              camera_zoo.py): one BC family varied in width, data and steps, plus 2 untrained;
+  2. truth    --episodes seeded rollouts of --horizon steps per member, rendering its camera
+              (MetaworldSimulator), written into each member's sidecar as measured_return;
+  3. pipeline a dataset of scripted demonstrations rendered from that camera at 64 px, the zoo as
+              user checkpoints (no built-in zoo), encoders state and random ResNet-18: Actions,
+              π2vec per encoder, BEST-φ, FQE, fully offline, in the setting `<task>@<camera>`.
+Every part resumes from the store (members, sidecar returns and cached pipeline tasks), so an
+interrupted study picks up where it stopped; the cost of each part is printed and kept in
+<store>/camera-study/summary.json. Then the average over settings in the paper's ± form.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from study_common import TASKS, average_table, oracle_best_phi, returns_line, row_means, run_setting, setting_config
+
+from pi2vec_core.domains.metaworld.camera_zoo import CameraZooConfig, make_camera_zoo
+from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
+
+CAMERAS = ("corner", "corner2", "topview")
+RESOLUTION = 64
+
+
+def measure_zoo(paths: list[Path], task: str, episodes: int, horizon: int) -> None:
+    """Ground truth into each member's sidecar (skipped for members already measured)."""
+    simulator = MetaworldSimulator(task)
+    for path in paths:
+        sidecar = path.with_suffix(".json")
+        values = json.loads(sidecar.read_text())
+        if "measured_return" in values:
+            continue
+        measured = simulator.measure(str(path), episodes, 0, horizon)
+        values.update(measured_return=measured["mean_return"], episode_returns=measured["episode_returns"],
+                      success_rate=measured["success_rate"], rollout={"episodes": episodes, "horizon": horizon})
+        sidecar.write_text(json.dumps(values, indent=1, sort_keys=True))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--cameras", nargs="+", default=list(CAMERAS))
+    parser.add_argument("--episodes", type=int, default=3, help="ground-truth rollouts per member")
+    parser.add_argument("--horizon", type=int, default=150, help="steps per ground-truth rollout")
+    parser.add_argument("--store", type=Path, default=Path("bench-store/camera-study"))
+    args = parser.parse_args()
+    work = args.store / "camera-study"
+    work.mkdir(parents=True, exist_ok=True)
+    summary, per_setting = [], []
+    for task in args.tasks:
+        for camera in args.cameras:
+            name = f"{task}@{camera}"
+            cost = {}
+            started = time.perf_counter()
+            paths = make_camera_zoo(CameraZooConfig(task=task, camera=camera, resolution=RESOLUTION),
+                                    args.store / "camera-zoo" / name)
+            cost["zoo"] = time.perf_counter() - started
+            started = time.perf_counter()
+            measure_zoo(paths, task, args.episodes, args.horizon)
+            cost["truth"] = time.perf_counter() - started
+            config = setting_config(task, "default", cameras=(camera,), checkpoints=[str(p) for p in paths],
+                                    dataset={"resolution": RESOLUTION})
+            config["zoo"] = {"enabled": False}
+            for encoder in config["encoders"]:
+                if encoder["name"] == "random":
+                    encoder["image_size"] = RESOLUTION
+            started = time.perf_counter()
+            evaluation = run_setting(name.replace("@", "-"), config, args.store, work)
+            cost["pipeline"] = time.perf_counter() - started
+            rows = row_means(evaluation)
+            print(f"\n### {name}: {returns_line(evaluation)}; seconds {json.dumps({k: round(v) for k, v in cost.items()})}\n")
+            print("| representation | NMAE | Spearman | regret@1 |\n|---|---|---|---|")
+            for representation, metrics in rows.items():
+                print(f"| {representation} | " + " | ".join(f"{metrics[m]:.3f}" for m in metrics) + " |")
+            rows["π2vec BEST-φ (paper's: best per setting on test folds)"] = oracle_best_phi(rows)
+            per_setting.append(rows)
+            summary.append({"setting": name, "seconds": cost, "rows": rows})
+            (work / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"\n### average over {len(per_setting)} camera settings\n")
+    print(average_table(per_setting))
+
+
+if __name__ == "__main__":
+    main()
