@@ -22,7 +22,7 @@ import json
 import time
 from pathlib import Path
 
-from study_common import TASKS, average_table, oracle_best_phi, returns_line, row_means, run_setting, setting_config
+from study_common import TASKS, average_table, returns_line, run_setting, setting_config, setting_rows
 
 from pi2vec_core.domains.metaworld.camera_zoo import CameraZooConfig, make_camera_zoo
 from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
@@ -76,12 +76,8 @@ def main() -> None:
             started = time.perf_counter()
             evaluation = run_setting(name.replace("@", "-"), config, args.store, work)
             cost["pipeline"] = time.perf_counter() - started
-            rows = row_means(evaluation)
-            print(f"\n### {name}: {returns_line(evaluation)}; seconds {json.dumps({k: round(v) for k, v in cost.items()})}\n")
-            print("| representation | NMAE | Spearman | regret@1 |\n|---|---|---|---|")
-            for representation, metrics in rows.items():
-                print(f"| {representation} | " + " | ".join(f"{metrics[m]:.3f}" for m in metrics) + " |")
-            rows["π2vec BEST-φ (paper's: best per setting on test folds)"] = oracle_best_phi(rows)
+            seconds = json.dumps({k: round(v) for k, v in cost.items()})
+            rows = setting_rows(f"{name}: {returns_line(evaluation)}; seconds {seconds}", evaluation)
             per_setting.append(rows)
             summary.append({"setting": name, "seconds": cost, "rows": rows})
             (work / "summary.json").write_text(json.dumps(summary, indent=1))

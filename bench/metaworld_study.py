@@ -16,7 +16,7 @@ import json
 import time
 from pathlib import Path
 
-from study_common import SCALES, TASKS, average_table, oracle_best_phi, returns_line, row_means, run_setting, setting_config
+from study_common import SCALES, TASKS, average_table, returns_line, run_setting, setting_config, setting_rows
 
 
 def main() -> None:
@@ -34,13 +34,7 @@ def main() -> None:
     per_task = []
     for task in args.tasks:
         evaluation = run_setting(task, setting_config(task, args.scale, weights=weights), args.store, work)
-        rows = row_means(evaluation)
-        print(f"\n### {task}: {returns_line(evaluation)}\n")
-        print("| representation | NMAE | Spearman | regret@1 |\n|---|---|---|---|")
-        for name, metrics in rows.items():
-            print(f"| {name} | " + " | ".join(f"{metrics[m]:.3f}" for m in metrics) + " |")
-        rows["π2vec BEST-φ (paper's: best per setting on test folds)"] = oracle_best_phi(rows)
-        per_task.append(rows)
+        per_task.append(setting_rows(f"{task}: {returns_line(evaluation)}", evaluation))
     print(f"\n### average over {len(per_task)} settings ({args.scale} scale, {time.perf_counter() - started:.0f} s)\n")
     print(average_table(per_task))
     (work / "summary.json").write_text(json.dumps(per_task, indent=1))

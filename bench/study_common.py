@@ -120,6 +120,17 @@ def row_means(evaluation: dict) -> dict[str, dict[str, float]]:
     return {r["representation"]: {m: r[m]["mean"] for m in METRICS} for r in evaluation["rows"]}
 
 
+def setting_rows(heading: str, evaluation: dict) -> dict[str, dict[str, float]]:
+    """Print one setting's table under ``heading``; return its row means plus the paper's BEST-φ row."""
+    rows = row_means(evaluation)
+    print(f"\n### {heading}\n")
+    print("| representation | NMAE | Spearman | regret@1 |\n|---|---|---|---|")
+    for name, metrics in rows.items():
+        print(f"| {name} | " + " | ".join(f"{metrics[m]:.3f}" for m in metrics) + " |")
+    rows["π2vec BEST-φ (paper's: best per setting on test folds)"] = oracle_best_phi(rows)
+    return rows
+
+
 def oracle_best_phi(rows: dict[str, dict[str, float]]) -> dict[str, float]:
     """The paper's BEST-φ: the π2vec encoder with the lowest regret@1 in this setting (chosen on test folds)."""
     candidates = {k: v for k, v in rows.items() if k.startswith("π2vec ") and "BEST" not in k}
