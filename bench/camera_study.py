@@ -9,7 +9,8 @@ Per setting (default: the paper's 4 Metaworld tasks × 3 views = 12):
               (MetaworldSimulator), written into each member's sidecar as measured_return;
   3. pipeline a dataset of scripted demonstrations rendered from that camera at 64 px, the zoo as
               user checkpoints (no built-in zoo), encoders state and random ResNet-18: Actions,
-              π2vec per encoder, BEST-φ, FQE, fully offline, in the setting `<task>@<camera>`.
+              π2vec per encoder, BEST-φ, FQE, fully offline, in the setting `<task>@<camera>`;
+              ψ with the fast preset capped at --psi-steps, trained in threads (or --dask-workers processes; slower here).
 Every part resumes from the store (members, sidecar returns and cached pipeline tasks), so an
 interrupted study picks up where it stopped; the cost of each part is printed and kept in
 <store>/camera-study/summary.json. Then the average over settings in the paper's ± form.
@@ -19,11 +20,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
 from study_common import TASKS, average_table, returns_line, run_setting, setting_config, setting_rows
 
+from deploy.server import prefect_api
 from pi2vec_core.domains.metaworld.camera_zoo import CameraZooConfig, make_camera_zoo
 from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
 
@@ -51,10 +54,19 @@ def main() -> None:
     parser.add_argument("--cameras", nargs="+", default=list(CAMERAS))
     parser.add_argument("--episodes", type=int, default=3, help="ground-truth rollouts per member")
     parser.add_argument("--horizon", type=int, default=150, help="steps per ground-truth rollout")
+    parser.add_argument("--psi-steps", type=int, default=2_500,
+                        help="ψ/FQE step cap (the fast preset's 5,000 is reached only by Δ variants and FQE)")
+    parser.add_argument("--dask-workers", type=int, default=0,
+                        help="ψ training processes (0: the pipeline's threads)")
     parser.add_argument("--store", type=Path, default=Path("bench-store/camera-study"))
     args = parser.parse_args()
     work = args.store / "camera-study"
     work.mkdir(parents=True, exist_ok=True)
+    with prefect_api():  # one server for this process and its Dask workers (else each starts its own)
+        study(args, work)
+
+
+def study(args: argparse.Namespace, work: Path) -> None:
     summary, per_setting = [], []
     for task in args.tasks:
         for camera in args.cameras:
@@ -70,11 +82,12 @@ def main() -> None:
             config = setting_config(task, "default", cameras=(camera,), checkpoints=[str(p) for p in paths],
                                     dataset={"resolution": RESOLUTION})
             config["zoo"] = {"enabled": False}
+            config["successor"]["max_steps"] = args.psi_steps
             for encoder in config["encoders"]:
                 if encoder["name"] == "random":
                     encoder["image_size"] = RESOLUTION
             started = time.perf_counter()
-            evaluation = run_setting(name.replace("@", "-"), config, args.store, work)
+            evaluation = run_setting(name.replace("@", "-"), config, args.store, work, args.dask_workers or None)
             cost["pipeline"] = time.perf_counter() - started
             seconds = json.dumps({k: round(v) for k, v in cost.items()})
             rows = setting_rows(f"{name}: {returns_line(evaluation)}; seconds {seconds}", evaluation)

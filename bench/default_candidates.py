@@ -1,21 +1,16 @@
-"""Candidates for the product's default answer, measured on the state-policy study's Ψ (issue 12, item 3).
+"""Candidates for the product's default answer, measured on a study's Ψ (issue 12, item 3).
 
-    .venv/bin/python bench/default_candidates.py [--store bench-store/study] [--repeats 10]
+    .venv/bin/python bench/default_candidates.py [--store bench-store/study] [--repeats 10] [--seed 0]
 
-Reads the study's catalog (read-only: the Ψ, Actions and measured returns that
-bench/metaworld_study.py left there; nothing is trained) and cross-validates, on the study's
-outer folds (3 folds × --repeats, --seed 0 = the study's), every candidate rule for the default:
+Reads a study's catalog (read-only: the Ψ, Actions and measured returns that
+bench/metaworld_study.py or bench/camera_study.py left there; nothing is trained) and
+cross-validates, on the study's outer folds (3 folds × --repeats, --seed 0 = the study's), every
+candidate rule for the default answer. A setting is one catalog task (`assembly-v3` in the state
+study, `assembly-v3@corner` in the camera study).
 
-  Actions                    the baseline to beat
-  BEST-φ                     today's default: the Ψ with the best inner-CV regret@1 per outer fold
-  BEST-φ or Actions          the same inner CV, Actions among the candidates (a measured fallback)
-  mean of Ψ                  the average of the ridge predictions of every Ψ (no selection)
-  mean of Ψ and Actions      the same, Actions included
-  Ψ state ⊕ Actions          one ridge on both, each block standardised and scaled by 1/√dim
-  BEST-φ, standardised       BEST-φ on Ψ standardised per dimension
-
-To avoid tuning to the test, a rule is chosen on DECIDE (assembly, button-press) and the others
-are reported after; the table says which rows are which.
+To avoid tuning to the test, a rule is chosen on the settings of DECIDE (assembly, button-press)
+and reported on the others; the tables say which rows are which. Rules marked "(not shippable)"
+give predictions but no single representation the GP and `pi2vec next` could use.
 """
 
 from __future__ import annotations
@@ -25,19 +20,21 @@ from pathlib import Path
 
 import duckdb
 import numpy as np
+from scipy.optimize import nnls
 
 from pi2vec_core.evaluation import (RegressionConfig, best_phi_cross_validate, collect_folds, cross_validate,
                                     cv_splits, fit_regressor)
+from pi2vec_core.study import JOINED, join_blocks, with_joined
 
 DECIDE = ("assembly-v3", "button-press-v3")
-REPORT = ("bin-picking-v3", "drawer-open-v3")
 FOLDS = 3
+ACTIONS = "Actions"
 
 
-def load_setting(con, task: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(returns [P], name -> [P, D]) of one task's policies: every Ψ row and Actions."""
+def load_setting(con, setting: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(returns [P], name -> [P, D]) of one setting's policies: every Ψ row and Actions."""
     policies = con.execute("select policy_id, measured_return from policies where task = ? and status = 'ok' "
-                           "and measured_return is not null order by added_at, name", [task]).fetchall()
+                           "and measured_return is not null order by added_at, name", [setting]).fetchall()
     ids = [p for p, _ in policies]
     marks = ",".join("?" * len(ids))
     keys = con.execute(f"select dataset_key, count(distinct policy_id) from psi where policy_id in ({marks}) "
@@ -48,52 +45,78 @@ def load_setting(con, task: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
                                         "order by 1, 2", [key]).fetchall():
         rows = dict(con.execute(f"select policy_id, vector from psi where dataset_key = ? and encoder = ? and "
                                 f"variant = ? and policy_id in ({marks})", [key, encoder, variant, *ids]).fetchall())
-        name = f"π2vec {'Δ' if variant == 'delta' else ''}{encoder}"
+        name = f"π2vec {'Δ' if variant == 'delta' else ''}{encoder.split(':')[0]}"
         representations[name] = np.array([rows[i] for i in ids], dtype=float)
     actions = dict(con.execute(f"select policy_id, vector from baselines where dataset_key = ? and baseline = "
                                f"'actions' and policy_id in ({marks})", [key, *ids]).fetchall())
-    representations["Actions"] = np.array([actions[i] for i in ids], dtype=float)
+    representations[ACTIONS] = np.array([actions[i] for i in ids], dtype=float)
     return np.array([v for _, v in policies], dtype=float), representations
 
 
-def blocks(parts: list[np.ndarray], train: np.ndarray) -> np.ndarray:
-    """Concatenate blocks, each standardised on ``train`` and scaled by 1/√dim (equal weight per block)."""
-    out = []
-    for part in parts:
-        mean, std = part[train].mean(0), part[train].std(0) + 1e-8
-        out.append((part - mean) / std / np.sqrt(part.shape[1]))
-    return np.concatenate(out, axis=1)
-
-
 def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, seed: int) -> dict:
-    psis = {n: r for n, r in reps.items() if n != "Actions"}
+    psis = tuple(sorted(n for n in reps if n != ACTIONS))
+    joined, _ = with_joined(reps, {}, psis, ACTIONS)
+    joins = {n + JOINED: joined[n + JOINED] for n in psis}
     splits = cv_splits(len(values), FOLDS, repeats, seed)
     ridge = RegressionConfig()
 
-    def mean_of(names):
-        def predict(train, test):
-            return np.mean([fit_regressor(reps[n][train], values[train], ridge).predict(reps[n][test])
-                            for n in names], axis=0)
+    def best(pool, **options):
+        return best_phi_cross_validate(pool, values, FOLDS, repeats, seed, ridge, **options)
+
+    def folds_of(predict):
         return collect_folds(values, splits, FOLDS, predict)
 
-    def concatenated(train, test):
-        joined = blocks([reps["π2vec state"], reps["Actions"]], train)
-        return fit_regressor(joined[train], values[train], ridge).predict(joined[test])
+    def mean_of(names):
+        return folds_of(lambda train, test: np.mean(
+            [fit_regressor(reps[n][train], values[train], ridge).predict(reps[n][test]) for n in names], axis=0))
 
-    return {
-        "Actions": cross_validate(reps["Actions"], values, FOLDS, repeats, seed, ridge),
-        "BEST-φ (today's default)": best_phi_cross_validate(psis, values, FOLDS, repeats, seed, ridge),
-        "BEST-φ or Actions": best_phi_cross_validate(reps, values, FOLDS, repeats, seed, ridge),
-        "mean of Ψ": mean_of(sorted(psis)),
-        "mean of Ψ and Actions": mean_of(sorted(reps)),
-        "Ψ state ⊕ Actions": collect_folds(values, splits, FOLDS, concatenated),
-        "BEST-φ, standardised": best_phi_cross_validate(psis, values, FOLDS, repeats, seed,
-                                                        RegressionConfig(standardize=True)),
+    def stacked(train, test):
+        # non-negative weights on inner out-of-fold predictions of every representation
+        names = sorted(reps)
+        inner = np.stack([cross_validate(reps[n][train], values[train], FOLDS, 3, seed, ridge).predictions.mean(0)
+                          for n in names], axis=1)
+        offset = values[train].mean()
+        weights, _ = nnls(inner - offset, values[train] - offset)
+        weights = weights / weights.sum() if weights.sum() > 0 else np.full(len(names), 1 / len(names))
+        return offset + sum(w * (fit_regressor(reps[n][train], values[train], ridge).predict(reps[n][test]) - offset)
+                            for w, n in zip(weights, names))
+
+    def every_block(train, test):
+        matrix = join_blocks([reps[n] for n in sorted(reps)])
+        return fit_regressor(matrix[train], values[train], ridge).predict(matrix[test])
+
+    rules = {
+        ACTIONS: cross_validate(reps[ACTIONS], values, FOLDS, repeats, seed, ridge),
+        "BEST-φ (today's default)": best({n: reps[n] for n in psis}),
+        "BEST-φ, inner CV × 3 shuffles": best({n: reps[n] for n in psis}, inner_repeats=3),
+        "BEST-φ by inner ρ": best({n: reps[n] for n in psis}, criterion="spearman"),
+        "BEST-φ or Actions": best(reps),
+        "BEST of Ψ ⊕ Actions": best(joins),
+        "BEST of Ψ ⊕ Actions, inner × 3": best(joins, inner_repeats=3),
+        "BEST of Ψ ⊕ Actions by inner ρ": best(joins, criterion="spearman"),
+        "BEST of Ψ, Actions, Ψ ⊕ Actions": best({**reps, **joins}),
+        "Ψ state ⊕ Actions": cross_validate(joins["π2vec state" + JOINED], values, FOLDS, repeats, seed, ridge),
+        "every Ψ ⊕ Actions (one ridge)": folds_of(every_block),
+        "mean of Ψ and Actions (not shippable)": mean_of(sorted(reps)),
+        "stacked, NNLS on inner OOF (not shippable)": folds_of(stacked),
     }
+    random = [n for n in psis if n.startswith("π2vec random")]
+    if random:
+        rules["Ψ random ⊕ Actions"] = cross_validate(joins[random[0] + JOINED], values, FOLDS, repeats, seed, ridge)
+    return rules
 
 
 def cell(summary) -> str:
-    return f"{summary.mean:.3f} ± {(summary.high - summary.low) / 2:.3f}"
+    return f"{summary.mean:.3f} ± {summary.half_width:.3f}"
+
+
+def mean_table(per_setting: dict, settings: list[str]) -> list[str]:
+    lines = ["| rule | Spearman ρ | regret@1 |", "|---|---|---|"]
+    for name in next(iter(per_setting.values())):
+        rho = np.mean([per_setting[s][name].summary["spearman"].mean for s in settings])
+        regret = np.mean([per_setting[s][name].summary["regret_at_1"].mean for s in settings])
+        lines.append(f"| {name} | {rho:.3f} | {regret:.3f} |")
+    return lines
 
 
 def main() -> None:
@@ -101,25 +124,27 @@ def main() -> None:
     parser.add_argument("--store", type=Path, default=Path("bench-store/study"))
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0, help="fold seed (0: the study's folds)")
+    parser.add_argument("--quiet", action="store_true", help="print only the means over settings")
     args = parser.parse_args()
     con = duckdb.connect(str(args.store / "pi2vec.duckdb"), read_only=True)
-    per_task = {}
-    for task in (*DECIDE, *REPORT):
-        values, reps = load_setting(con, task)
-        per_task[task] = candidates(values, reps, args.repeats, args.seed)
-        print(f"\n### {task} ({len(values)} policies; {'decide' if task in DECIDE else 'report'})\n")
-        print("| rule | Spearman ρ | regret@1 |\n|---|---|---|")
-        for name, result in per_task[task].items():
-            print(f"| {name} | {cell(result.summary['spearman'])} | {cell(result.summary['regret_at_1'])} |")
-    names = list(next(iter(per_task.values())))
-    for label, tasks in (("decided on: assembly, button-press", DECIDE), ("reported: bin-picking, drawer-open", REPORT),
-                         ("all four", (*DECIDE, *REPORT))):
-        print(f"\n### mean over tasks, {label}\n")
-        print("| rule | Spearman ρ | regret@1 |\n|---|---|---|")
-        for name in names:
-            rho = np.mean([per_task[t][name].summary["spearman"].mean for t in tasks])
-            regret = np.mean([per_task[t][name].summary["regret_at_1"].mean for t in tasks])
-            print(f"| {name} | {rho:.3f} | {regret:.3f} |")
+    settings = [s for (s,) in con.execute("select distinct task from policies where measured_return is not null "
+                                          "order by 1").fetchall()]
+    per_setting = {}
+    for setting in settings:
+        values, reps = load_setting(con, setting)
+        per_setting[setting] = candidates(values, reps, args.repeats, args.seed)
+        if not args.quiet:
+            role = "decide" if setting.split("@")[0] in DECIDE else "report"
+            print(f"\n### {setting} ({len(values)} policies; {role})\n")
+            print("| rule | Spearman ρ | regret@1 |\n|---|---|---|")
+            for name, result in per_setting[setting].items():
+                print(f"| {name} | {cell(result.summary['spearman'])} | {cell(result.summary['regret_at_1'])} |")
+    decide = [s for s in settings if s.split("@")[0] in DECIDE]
+    report = [s for s in settings if s not in decide]
+    for label, group in (("decide", decide), ("report", report), ("all", settings)):
+        if group:
+            print(f"\n### mean over the {len(group)} {label} settings: {', '.join(group)}\n")
+            print("\n".join(mean_table(per_setting, group)))
 
 
 if __name__ == "__main__":

@@ -97,14 +97,18 @@ def save_random_policy(path: Path, seed: int) -> str:
     return str(path)
 
 
-def run_setting(name: str, config: dict, store: Path, work: Path) -> dict:
-    """Run the pipeline on one config; return its evaluation plus timing and task counts."""
+def run_setting(name: str, config: dict, store: Path, work: Path, dask_workers: int | None = None) -> dict:
+    """Run the pipeline on one config; return its evaluation plus timing and task counts.
+
+    ``dask_workers``: train ψ in a LocalCluster of that many processes (no GIL shared between
+    trainings; the results and cache keys are the same as with threads)."""
     path = work / f"{name}.toml"
     checkpoints = config.pop("checkpoints", [])
     text = (f"checkpoints = {toml_value(checkpoints)}\n\n" if checkpoints else "") + toml_text(config)
     path.write_text(text)
     started = time.perf_counter()
-    result = pipeline(config_path=str(path), store=str(store), reports_root=str(work / "reports"))
+    result = pipeline(config_path=str(path), store=str(store), reports_root=str(work / "reports"),
+                      dask_workers=dask_workers)
     seconds = time.perf_counter() - started
     ran = sum(c.get("Completed", 0) for c in result["task_states"].values())
     print(f"[{name}] {seconds:.0f} s, {ran} tasks run, failures: {result['failures'] or 'none'}", flush=True)

@@ -278,27 +278,37 @@ def score_predictions(
     return collect_folds(values, splits, folds, lambda train, test: predictions[test])
 
 
+SELECTION_CRITERIA = ("regret_at_1", "spearman")
+
+
 def select_representation(
     representations: Mapping[str, np.ndarray],
     values: np.ndarray,
     folds: int = 3,
     seed: int = 0,
     regression: RegressionConfig = RegressionConfig(),
+    repeats: int = 1,
+    criterion: str = "regret_at_1",
 ) -> str:
-    """The candidate with the lowest K-fold regret@1 on these policies (ties: higher ρ, then name).
+    """The candidate with the best K-fold ``criterion`` on these policies, over ``repeats`` shuffles.
 
-    With too few policies or values all equal there is nothing to compare: the first name wins.
+    criterion "regret_at_1": lowest regret@1 (ties: higher ρ, then name); "spearman": highest ρ
+    (ties: lower regret@1, then name). With too few policies or values all equal there is
+    nothing to compare: the first name wins.
     """
     if not representations:
         raise ValueError("representations is empty: there is nothing to select from")
+    if criterion not in SELECTION_CRITERIA:
+        raise ValueError(f"criterion={criterion!r}: choose one of {SELECTION_CRITERIA}")
     names = sorted(representations)
     k = min(folds, len(values))
     if k < 2 or np.ptp(values) == 0:
         return names[0]
     best_key, best_name = None, names[0]
     for name in names:
-        inner = cross_validate(representations[name], values, k, 1, seed, regression)
-        key = (inner.summary["regret_at_1"].mean, -np.nan_to_num(inner.summary["spearman"].mean))
+        inner = cross_validate(representations[name], values, k, repeats, seed, regression).summary
+        regret, rho = inner["regret_at_1"].mean, -np.nan_to_num(inner["spearman"].mean)
+        key = (regret, rho) if criterion == "regret_at_1" else (rho, regret)
         if best_key is None or key < best_key:
             best_key, best_name = key, name
     return best_name
@@ -312,8 +322,10 @@ def best_phi_cross_validate(
     seed: int = 0,
     regression: RegressionConfig = RegressionConfig(),
     inner_folds: int = 3,
+    inner_repeats: int = 1,
+    criterion: str = "regret_at_1",
 ) -> CVResult:
-    """BEST-φ: per outer fold, pick the representation with the best inner-CV regret@1.
+    """BEST-φ: per outer fold, pick the representation with the best inner-CV ``criterion``.
 
     The choice uses only the outer training policies (inner K-fold on them; ties broken by
     higher Spearman, then by name), so the held-out fold never informs it.
@@ -322,6 +334,7 @@ def best_phi_cross_validate(
       representations: name -> [P, D_name], the candidates (e.g. one Ψ per encoder).
       values: [P] returns.
       inner_folds: folds of the inner cross-validation (capped by the training-set size).
+      inner_repeats, criterion: see ``select_representation``.
 
     Returns:
       CVResult; ``chosen`` lists the representation used in each outer fold.
@@ -338,7 +351,8 @@ def best_phi_cross_validate(
 
     def predict_fold(train, test):
         name = select_representation(
-            {n: r[train] for n, r in representations.items()}, values[train], inner_folds, seed, regression
+            {n: r[train] for n, r in representations.items()}, values[train], inner_folds, seed, regression,
+            inner_repeats, criterion,
         )
         chosen.append(name)
         rep = representations[name]

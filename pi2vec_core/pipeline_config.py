@@ -8,7 +8,7 @@
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper") and SFConfig overrides
-    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, fqe, offline
+    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, fqe, offline
     [selection]   budget, rule, beta, prior, level, neighbours (intervals and `pi2vec next`)
 """
 
@@ -23,6 +23,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 from pi2vec_core.domains.metaworld.collection import DatasetConfig
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
+from pi2vec_core.study import ANSWERS
 from pi2vec_core.successor import SFConfig
 from pi2vec_core.domains.metaworld.zoo import BCRun, ZooConfig
 
@@ -84,7 +85,9 @@ CANONICAL_STATES = ("uniform", "first")
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """Attributes: CV folds/repeats/seed, D_can seed and sampling, ridge alpha, and which baselines run.
+    """Attributes: CV folds/repeats/seed, D_can seed and sampling, ridge alpha, the answer rule
+    (``pi2vec_core.study.ANSWERS``: which representations the ranking chooses among), and which
+    baselines run.
 
     ``canonical_states``: "uniform" (one state per trajectory at random, the paper's default) or
     "first" (each trajectory's first state: the paper's coverage ablation).
@@ -96,6 +99,7 @@ class EvaluationConfig:
     canonical_seed: int = 0
     canonical_states: str = "uniform"
     alpha: float = 1.0
+    answer: str = "best-phi"
     fqe: bool = True
     offline: bool = True
 
@@ -106,6 +110,8 @@ class EvaluationConfig:
             raise ValueError(f"evaluation.repeats={self.repeats}: must be at least 1")
         if self.alpha < 0:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
+        if self.answer not in ANSWERS:
+            raise ValueError(f"evaluation.answer={self.answer!r}: choose one of {sorted(ANSWERS)}")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
 

@@ -23,14 +23,56 @@ from pi2vec_core.evaluation import (
 )
 
 BEST_PHI = "π2vec BEST-φ"
+ACTIONS = "Actions"
+JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into one representation
+
+# The product's answer: which representations the ranking chooses among by inner CV.
+ANSWERS = {
+    "best-phi": "the Ψ (one per encoder and variant)",
+    "best-phi-or-actions": "every Ψ and Actions",
+    "best-joined": "every Ψ ⊕ Actions",
+    "best-of-all": "every Ψ, Actions and every Ψ ⊕ Actions",
+}
 
 
 @dataclass(frozen=True)
 class StudyConfig:
+    """Outer CV (folds, repeats, seed), the ridge's alpha, and the answer rule (a key of ANSWERS)."""
+
     folds: int = 3
     repeats: int = 10
     seed: int = 0
     alpha: float = 1.0
+    answer: str = "best-phi"
+
+    def __post_init__(self) -> None:
+        if self.answer not in ANSWERS:
+            raise ValueError(f"answer={self.answer!r}: choose one of {sorted(ANSWERS)}")
+
+
+def answer_row(answer: str) -> str:
+    """The study-table row of the product's answer (BEST-φ's own row when the rule is BEST-φ)."""
+    return BEST_PHI if answer == "best-phi" else f"π2vec answer ({answer})"
+
+
+def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray], psi_names: tuple[str, ...],
+                answer: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], tuple[str, ...]]:
+    """(fitted, new, candidates) for ``answer``: the joined representations it needs are added.
+
+    Without any Ψ, or without Actions where the rule needs it, the pool falls back to what exists
+    (Actions alone when there is no Ψ)."""
+    if answer not in ANSWERS:
+        raise ValueError(f"answer={answer!r}: choose one of {sorted(ANSWERS)}")
+    fitted, new = dict(fitted), dict(new)
+    has_actions = ACTIONS in fitted
+    joins: tuple[str, ...] = ()
+    if answer in ("best-joined", "best-of-all") and has_actions and psi_names:
+        fitted, new = with_joined(fitted, new, psi_names, ACTIONS)
+        joins = tuple(name + JOINED for name in psi_names)
+    actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all") else ()
+    pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
+            "best-of-all": psi_names + actions + joins}[answer]
+    return fitted, new, pool or (ACTIONS,)
 
 
 def run_study(
@@ -39,6 +81,7 @@ def run_study(
     best_phi_candidates: tuple[str, ...],
     unfitted: Mapping[str, np.ndarray],
     config: StudyConfig,
+    answer_candidates: tuple[str, ...] = (),
 ) -> dict[str, CVResult]:
     """Cross-validate every representation on the measured policies.
 
@@ -46,6 +89,8 @@ def run_study(
       values: [P] measured returns.
       fitted: name -> [P, D] representations regressed to returns (Actions, each Ψ).
       best_phi_candidates: names in ``fitted`` that BEST-φ chooses among.
+      answer_candidates: names the product's answer chooses among (``answer_pool``); its row is
+        added when the rule is not BEST-φ itself.
       unfitted: name -> [P] value estimates scored as they are (FQE, fully offline).
       config: folds, repeats, seed, ridge alpha.
 
@@ -60,6 +105,10 @@ def run_study(
     if len(best_phi_candidates) > 1:
         results[BEST_PHI] = best_phi_cross_validate(
             {n: fitted[n] for n in best_phi_candidates}, values, config.folds, config.repeats, config.seed, regression
+        )
+    if config.answer != "best-phi" and len(answer_candidates) > 1:
+        results[answer_row(config.answer)] = best_phi_cross_validate(
+            {n: fitted[n] for n in answer_candidates}, values, config.folds, config.repeats, config.seed, regression
         )
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
@@ -91,3 +140,33 @@ def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray],
     """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies."""
     return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
                                  RegressionConfig(alpha=config.alpha))
+
+
+def join_blocks(blocks: list[np.ndarray]) -> np.ndarray:
+    """One representation from several: each block standardised per dimension over the rows given and
+    scaled by 1/√width, so every block weighs the same in a ridge fit whatever its width or scale.
+
+    Uses no returns, so scaling over measured and unmeasured policies together leaks no labels.
+    """
+    parts = []
+    for block in blocks:
+        std = block.std(axis=0)
+        parts.append((block - block.mean(axis=0)) / np.where(std > 0, std, 1.0) / np.sqrt(block.shape[1]))
+    return np.concatenate(parts, axis=1)
+
+
+def with_joined(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray], psi_names: tuple[str, ...],
+                actions: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(fitted, new) plus ``<Ψ> ⊕ Actions`` for every Ψ in ``psi_names``.
+
+    ``fitted``: measured policies' rows; ``new``: unmeasured ones' (may be empty). Blocks are
+    scaled over both together (``join_blocks``), then split again."""
+    fitted_out, new_out = dict(fitted), dict(new)
+    measured = len(fitted[actions])
+    for name in psi_names:
+        stacked = [np.concatenate([fitted[n], new[n]]) if new else fitted[n] for n in (name, actions)]
+        joined = join_blocks(stacked)
+        fitted_out[name + JOINED] = joined[:measured]
+        if new:
+            new_out[name + JOINED] = joined[measured:]
+    return fitted_out, new_out

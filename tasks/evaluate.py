@@ -11,7 +11,7 @@ from pi2vec_core.encoders import transition_features
 from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
-from pi2vec_core.study import StudyConfig, ranking_representation, run_study
+from pi2vec_core.study import StudyConfig, answer_pool, ranking_representation, run_study
 from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
@@ -83,9 +83,11 @@ def evaluate(
             unfitted[f"offline {psi_name(f'{encoder}/{variant}')[6:]}"] = offline_values(
                 fitted[psi_name(f"{encoder}/{variant}")], weights, intercept, gamma
             )
-    config = StudyConfig(evaluation["folds"], evaluation["repeats"], evaluation["seed"], evaluation["alpha"])
-    candidates = tuple(psi_name(f"{e}/{v}") for e, v in labels) or (ACTIONS,)
-    results = run_study(values, fitted, candidates if len(candidates) > 1 else (), unfitted, config)
+    config = StudyConfig(evaluation["folds"], evaluation["repeats"], evaluation["seed"], evaluation["alpha"],
+                         evaluation.get("answer", "best-phi"))
+    psi_names = tuple(psi_name(f"{e}/{v}") for e, v in labels)
+    fitted, new, candidates = answer_pool(fitted, new, psi_names, config.answer)
+    results = run_study(values, fitted, psi_names if len(psi_names) > 1 else (), unfitted, config, candidates)
 
     predictions, metrics, rows = [], [], []
     for name, result in results.items():

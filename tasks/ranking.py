@@ -11,11 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from pi2vec_core.ranking import RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
-from pi2vec_core.study import StudyConfig, ranking_representation
+from pi2vec_core.study import ACTIONS, StudyConfig, answer_pool, ranking_representation
 from pi2vec_core.uncertainty import pooled_episode_variance
 from storage.catalog import Catalog
 
-ACTIONS = "Actions"
 FQE = "FQE (OPE)"
 
 
@@ -95,13 +94,15 @@ def load_state(catalog: Catalog, run_id: str) -> SettingState:
         vectors = psi.get(tuple(label.split("/")), {})
         if all(i in vectors for i in ids):
             representations[psi_name(label)] = np.array([vectors[i] for i in ids], dtype=float)
-    candidates = tuple(psi_name(label) for label in inputs["labels"] if psi_name(label) in representations) or (ACTIONS,)
+    study = StudyConfig(**inputs["study"])
+    psi_names = tuple(psi_name(label) for label in inputs["labels"] if psi_name(label) in representations)
+    representations, _, candidates = answer_pool(representations, {}, psi_names, study.answer)
     fqe = baselines.get("fqe", {})
     counts, means, variance = measurement_evidence(catalog, task, policies)
     return SettingState(run_id, task, [{"policy_id": p["policy_id"], "name": p["name"]} for p in policies], counts,
                         means, variance, representations, candidates,
                         np.array([fqe[i][0] for i in ids]) if ids and all(i in fqe for i in ids) else None,
-                        StudyConfig(**inputs["study"]), SelectionConfig(**inputs["selection"]))
+                        study, SelectionConfig(**inputs["selection"]))
 
 
 def ranking_entries(chosen: str, ranked: list[RankedPolicy], measured: list[dict], new: list[dict],

@@ -1,0 +1,104 @@
+"""The product's answer rules: joined Ψ ⊕ Actions representations, answer pools, the answer row,
+and the selection criterion."""
+
+import numpy as np
+import pytest
+
+from pi2vec_core.evaluation import cross_validate, select_representation
+from pi2vec_core.pipeline_config import EvaluationConfig
+from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, StudyConfig, answer_pool, answer_row, join_blocks,
+                               rank_new_policies, run_study, with_joined)
+
+
+def test_join_blocks_gives_each_block_unit_total_variance_whatever_its_width_and_scale():
+    rng = np.random.default_rng(0)
+    wide = rng.normal(3.0, 100.0, size=(20, 16))
+    narrow = rng.normal(-1.0, 0.01, size=(20, 2))
+    joined = join_blocks([wide, narrow])
+    assert joined.shape == (20, 18)
+    np.testing.assert_allclose(joined.mean(axis=0), 0.0, atol=1e-12)
+    # per block: every column has variance 1/width, so the block's total variance is 1
+    assert joined[:, :16].var(axis=0).sum() == pytest.approx(1.0)
+    assert joined[:, 16:].var(axis=0).sum() == pytest.approx(1.0)
+
+
+def test_join_blocks_leaves_a_constant_column_at_zero_instead_of_dividing_by_zero():
+    block = np.column_stack([np.arange(4.0), np.full(4, 7.0)])
+    joined = join_blocks([block])
+    assert np.isfinite(joined).all()
+    np.testing.assert_array_equal(joined[:, 1], 0.0)
+
+
+def test_with_joined_scales_over_measured_and_new_rows_together_then_splits_them():
+    rng = np.random.default_rng(1)
+    psi, actions = rng.normal(size=(7, 3)), rng.normal(size=(7, 5))
+    fitted = {"π2vec state": psi[:5], ACTIONS: actions[:5]}
+    new = {"π2vec state": psi[5:], ACTIONS: actions[5:]}
+    joined_fitted, joined_new = with_joined(fitted, new, ("π2vec state",), ACTIONS)
+    expected = join_blocks([psi, actions])
+    np.testing.assert_allclose(joined_fitted["π2vec state" + JOINED], expected[:5])
+    np.testing.assert_allclose(joined_new["π2vec state" + JOINED], expected[5:])
+    # the same rows in one matrix (how `pi2vec rank` reads them) give the same representation
+    together, _ = with_joined({"π2vec state": psi, ACTIONS: actions}, {}, ("π2vec state",), ACTIONS)
+    np.testing.assert_allclose(together["π2vec state" + JOINED], expected)
+
+
+@pytest.mark.parametrize("answer, pool", [
+    ("best-phi", ("π2vec a", "π2vec b")),
+    ("best-phi-or-actions", ("π2vec a", "π2vec b", ACTIONS)),
+    ("best-joined", ("π2vec a" + JOINED, "π2vec b" + JOINED)),
+    ("best-of-all", ("π2vec a", "π2vec b", ACTIONS, "π2vec a" + JOINED, "π2vec b" + JOINED)),
+])
+def test_answer_pool_lists_what_each_rule_chooses_among(answer, pool):
+    rng = np.random.default_rng(2)
+    fitted = {n: rng.normal(size=(6, 2)) for n in ("π2vec a", "π2vec b", ACTIONS)}
+    new = {n: rng.normal(size=(2, 2)) for n in fitted}
+    out_fitted, out_new, candidates = answer_pool(fitted, new, ("π2vec a", "π2vec b"), answer)
+    assert candidates == pool
+    assert all(name in out_fitted and len(out_new[name]) == 2 for name in candidates)
+
+
+def test_answer_pool_without_psi_falls_back_to_actions_and_rejects_unknown_rules():
+    fitted = {ACTIONS: np.zeros((4, 2))}
+    for answer in ANSWERS:
+        assert answer_pool(fitted, {}, (), answer)[2] == (ACTIONS,)
+    with pytest.raises(ValueError, match="answer='mean'"):
+        answer_pool(fitted, {}, (), "mean")
+    with pytest.raises(ValueError, match="answer='mean'"):
+        StudyConfig(answer="mean")
+    with pytest.raises(ValueError, match="evaluation.answer='mean'"):
+        EvaluationConfig(answer="mean")
+
+
+def test_selection_follows_the_criterion_of_the_inner_cross_validation():
+    rng = np.random.default_rng(7)
+    values = rng.normal(size=12)
+    candidates = {f"r{k}": values[:, None] + rng.normal(scale=1.5, size=(12, 2)) for k in range(6)}
+    inner = {n: cross_validate(r, values, 3, 2, 0).summary for n, r in candidates.items()}
+    by_rho = max(inner, key=lambda n: inner[n]["spearman"].mean)
+    by_regret = min(inner, key=lambda n: (inner[n]["regret_at_1"].mean, -inner[n]["spearman"].mean))
+    assert by_rho != by_regret  # this draw tells the two criteria apart
+    assert select_representation(candidates, values, 3, 0, repeats=2, criterion="spearman") == by_rho
+    assert select_representation(candidates, values, 3, 0, repeats=2, criterion="regret_at_1") == by_regret
+    with pytest.raises(ValueError, match="criterion='nmae'"):
+        select_representation(candidates, values, criterion="nmae")
+
+
+def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representation():
+    # returns depend on the actions only: Actions and state ⊕ Actions rank, the Ψ alone does not
+    rng = np.random.default_rng(3)
+    actions = rng.normal(size=(15, 2))
+    values = 10 * actions[:, 0]
+    psi = {"π2vec state": rng.normal(size=(15, 3)), "π2vec random": rng.normal(size=(15, 3))}
+    fitted = {ACTIONS: actions[:12], **{n: p[:12] for n, p in psi.items()}}
+    new = {ACTIONS: actions[12:], **{n: p[12:] for n, p in psi.items()}}
+    config = StudyConfig(folds=3, repeats=2, answer="best-joined")
+    fitted, new, candidates = answer_pool(fitted, new, tuple(psi), config.answer)
+    results = run_study(values[:12], fitted, tuple(psi), {}, config, candidates)
+    assert answer_row("best-joined") in results and BEST_PHI in results
+    assert results[answer_row("best-joined")].summary["spearman"].mean > 0.9
+    assert results[BEST_PHI].summary["spearman"].mean < 0.6
+    name, predicted = rank_new_policies(values[:12], fitted, new, candidates, config)
+    assert name.endswith(JOINED)
+    assert np.argmax(predicted) == np.argmax(values[12:])
+    assert answer_row("best-phi") == BEST_PHI
