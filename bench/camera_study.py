@@ -1,6 +1,7 @@
 """The paper's setting on CPU: camera-policy zoos per (task, camera), then every representation.
 
     .venv/bin/python bench/camera_study.py [--tasks T ...] [--cameras C ...] [--episodes 3] [--store DIR]
+                                           [--psi-steps 2500] [--clip W] [--vit W]
 
 Per setting (default: the paper's 4 Metaworld tasks × 3 views = 12):
   1. zoo      12 CNN policies that see that camera and the state (pi2vec_core/domains/metaworld/
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
@@ -58,6 +58,8 @@ def main() -> None:
                         help="ψ/FQE step cap (the fast preset's 5,000 is reached only by Δ variants and FQE)")
     parser.add_argument("--dask-workers", type=int, default=0,
                         help="ψ training processes (0: the pipeline's threads)")
+    parser.add_argument("--clip", help="open_clip checkpoint (adds CLIP / ΔCLIP)")
+    parser.add_argument("--vit", help="timm ViT checkpoint (adds ViT / ΔViT)")
     parser.add_argument("--store", type=Path, default=Path("bench-store/camera-study"))
     args = parser.parse_args()
     work = args.store / "camera-study"
@@ -79,8 +81,9 @@ def study(args: argparse.Namespace, work: Path) -> None:
             started = time.perf_counter()
             measure_zoo(paths, task, args.episodes, args.horizon)
             cost["truth"] = time.perf_counter() - started
+            weights = {k: v for k, v in (("clip", args.clip), ("vit", args.vit)) if v}
             config = setting_config(task, "default", cameras=(camera,), checkpoints=[str(p) for p in paths],
-                                    dataset={"resolution": RESOLUTION})
+                                    dataset={"resolution": RESOLUTION}, weights=weights)
             config["zoo"] = {"enabled": False}
             config["successor"]["max_steps"] = args.psi_steps
             for encoder in config["encoders"]:

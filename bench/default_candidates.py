@@ -23,8 +23,9 @@ import numpy as np
 from scipy.optimize import nnls
 
 from pi2vec_core.evaluation import (RegressionConfig, best_phi_cross_validate, collect_folds, cross_validate,
-                                    cv_splits, fit_regressor)
+                                    cv_splits, fit_regressor, select_representation)
 from pi2vec_core.study import JOINED, join_blocks, with_joined
+from pi2vec_core.uncertainty import Evidence, GPConfig, posterior
 
 DECIDE = ("assembly-v3", "button-press-v3")
 FOLDS = 3
@@ -53,7 +54,7 @@ def load_setting(con, setting: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return np.array([v for _, v in policies], dtype=float), representations
 
 
-def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, seed: int) -> dict:
+def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, seed: int, gp: bool) -> dict:
     psis = tuple(sorted(n for n in reps if n != ACTIONS))
     joined, _ = with_joined(reps, {}, psis, ACTIONS)
     joins = {n + JOINED: joined[n + JOINED] for n in psis}
@@ -85,6 +86,24 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
         matrix = join_blocks([reps[n] for n in sorted(reps)])
         return fit_regressor(matrix[train], values[train], ridge).predict(matrix[test])
 
+    def gp_mean(matrix, train, test):
+        counts = np.zeros(len(values), dtype=int)
+        counts[train] = 1
+        return posterior(matrix, Evidence(counts, values), None, GPConfig(restarts=0, seed=seed)).mean[test]
+
+    def gp_on(name):
+        return folds_of(lambda train, test: gp_mean(joined[name], train, test))
+
+    def gp_on_selected(pool):
+        def predict(train, test):
+            name = select_representation({n: joined[n][train] for n in pool}, values[train], FOLDS, seed, ridge)
+            return gp_mean(joined[name], train, test)
+        return folds_of(predict)
+
+    def with_alphas(pool):
+        # ridge with α on X·s predicts as ridge with α/s² on X: α ∈ {0.1, 1, 10} as three candidates
+        return {f"{n} α={a:g}": r / np.sqrt(a) for n, r in pool.items() for a in (0.1, 1.0, 10.0)}
+
     rules = {
         ACTIONS: cross_validate(reps[ACTIONS], values, FOLDS, repeats, seed, ridge),
         "BEST-φ (today's default)": best({n: reps[n] for n in psis}),
@@ -95,6 +114,11 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
         "BEST of Ψ ⊕ Actions, inner × 3": best(joins, inner_repeats=3),
         "BEST of Ψ ⊕ Actions by inner ρ": best(joins, criterion="spearman"),
         "BEST of Ψ, Actions, Ψ ⊕ Actions": best({**reps, **joins}),
+        "BEST of Ψ, Actions, Ψ ⊕ Actions by inner LOO NMAE": best({**reps, **joins}, inner_folds=len(values),
+                                                                 criterion="nmae"),
+        "BEST of Ψ ⊕ Actions by inner LOO NMAE": best(joins, inner_folds=len(values), criterion="nmae"),
+        "BEST of all, α ∈ {0.1, 1, 10} by inner CV": best(with_alphas({**reps, **joins})),
+        "BEST-φ, α ∈ {0.1, 1, 10} by inner CV": best(with_alphas({n: reps[n] for n in psis})),
         "Ψ state ⊕ Actions": cross_validate(joins["π2vec state" + JOINED], values, FOLDS, repeats, seed, ridge),
         "every Ψ ⊕ Actions (one ridge)": folds_of(every_block),
         "mean of Ψ and Actions (not shippable)": mean_of(sorted(reps)),
@@ -103,6 +127,11 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
     random = [n for n in psis if n.startswith("π2vec random")]
     if random:
         rules["Ψ random ⊕ Actions"] = cross_validate(joins[random[0] + JOINED], values, FOLDS, repeats, seed, ridge)
+    if gp:  # the GP's posterior mean as the predictor (ranking today uses the ridge)
+        rules["GP mean on Actions"] = gp_on(ACTIONS)
+        rules["GP mean on Ψ state ⊕ Actions"] = gp_on("π2vec state" + JOINED)
+        rules["GP mean on BEST-φ (ridge inner CV picks)"] = gp_on_selected(psis)
+        rules["GP mean on BEST of Ψ, Actions, Ψ ⊕ Actions"] = gp_on_selected(tuple(sorted(joined)))
     return rules
 
 
@@ -125,14 +154,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0, help="fold seed (0: the study's folds)")
     parser.add_argument("--quiet", action="store_true", help="print only the means over settings")
+    parser.add_argument("--settings", nargs="+", help="only these settings (default: every one in the store)")
+    parser.add_argument("--no-gp", action="store_true", help="leave out the GP-mean rules (the slow part)")
     args = parser.parse_args()
     con = duckdb.connect(str(args.store / "pi2vec.duckdb"), read_only=True)
     settings = [s for (s,) in con.execute("select distinct task from policies where measured_return is not null "
-                                          "order by 1").fetchall()]
+                                          "order by 1").fetchall() if not args.settings or s in args.settings]
     per_setting = {}
     for setting in settings:
         values, reps = load_setting(con, setting)
-        per_setting[setting] = candidates(values, reps, args.repeats, args.seed)
+        per_setting[setting] = candidates(values, reps, args.repeats, args.seed, not args.no_gp)
         if not args.quiet:
             role = "decide" if setting.split("@")[0] in DECIDE else "report"
             print(f"\n### {setting} ({len(values)} policies; {role})\n")

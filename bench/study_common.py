@@ -17,6 +17,7 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "300")
 
 from flows.pipeline import pipeline  # noqa: E402
+from pi2vec_core.study import JOINED  # noqa: E402
 
 TASKS = ("assembly-v3", "button-press-v3", "bin-picking-v3", "drawer-open-v3")
 METRICS = ("nmae", "spearman", "regret_at_1")
@@ -137,7 +138,8 @@ def setting_rows(heading: str, evaluation: dict) -> dict[str, dict[str, float]]:
 
 def oracle_best_phi(rows: dict[str, dict[str, float]]) -> dict[str, float]:
     """The paper's BEST-φ: the π2vec encoder with the lowest regret@1 in this setting (chosen on test folds)."""
-    candidates = {k: v for k, v in rows.items() if k.startswith("π2vec ") and "BEST" not in k}
+    candidates = {k: v for k, v in rows.items()
+                  if k.startswith("π2vec ") and "BEST" not in k and not k.startswith("π2vec answer") and JOINED not in k}
     return min(candidates.values(), key=lambda v: v["regret_at_1"])
 
 

@@ -278,7 +278,7 @@ def score_predictions(
     return collect_folds(values, splits, folds, lambda train, test: predictions[test])
 
 
-SELECTION_CRITERIA = ("regret_at_1", "spearman")
+SELECTION_CRITERIA = ("regret_at_1", "spearman", "nmae")
 
 
 def select_representation(
@@ -293,8 +293,9 @@ def select_representation(
     """The candidate with the best K-fold ``criterion`` on these policies, over ``repeats`` shuffles.
 
     criterion "regret_at_1": lowest regret@1 (ties: higher ρ, then name); "spearman": highest ρ
-    (ties: lower regret@1, then name). With too few policies or values all equal there is
-    nothing to compare: the first name wins.
+    (ties: lower regret@1, then name); "nmae": lowest NMAE (defined on folds of one policy too,
+    so ``folds`` may be the number of policies: leave-one-out). With too few policies or values
+    all equal there is nothing to compare: the first name wins.
     """
     if not representations:
         raise ValueError("representations is empty: there is nothing to select from")
@@ -308,7 +309,7 @@ def select_representation(
     for name in names:
         inner = cross_validate(representations[name], values, k, repeats, seed, regression).summary
         regret, rho = inner["regret_at_1"].mean, -np.nan_to_num(inner["spearman"].mean)
-        key = (regret, rho) if criterion == "regret_at_1" else (rho, regret)
+        key = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"].mean, regret)}[criterion]
         if best_key is None or key < best_key:
             best_key, best_name = key, name
     return best_name

@@ -8,7 +8,7 @@
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper") and SFConfig overrides
-    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, fqe, offline
+    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, fqe, offline
     [selection]   budget, rule, beta, prior, level, neighbours (intervals and `pi2vec next`)
 """
 
@@ -23,7 +23,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 from pi2vec_core.domains.metaworld.collection import DatasetConfig
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
-from pi2vec_core.study import ANSWERS
+from pi2vec_core.study import ANSWERS, PREDICTORS
 from pi2vec_core.successor import SFConfig
 from pi2vec_core.domains.metaworld.zoo import BCRun, ZooConfig
 
@@ -86,8 +86,8 @@ CANONICAL_STATES = ("uniform", "first")
 @dataclass(frozen=True)
 class EvaluationConfig:
     """Attributes: CV folds/repeats/seed, D_can seed and sampling, ridge alpha, the answer rule
-    (``pi2vec_core.study.ANSWERS``: which representations the ranking chooses among), and which
-    baselines run.
+    (``pi2vec_core.study.ANSWERS``: which representations the ranking chooses among), its predictor
+    ("ridge" or "gp": the GP's posterior mean), and which baselines run.
 
     ``canonical_states``: "uniform" (one state per trajectory at random, the paper's default) or
     "first" (each trajectory's first state: the paper's coverage ablation).
@@ -100,6 +100,7 @@ class EvaluationConfig:
     canonical_states: str = "uniform"
     alpha: float = 1.0
     answer: str = "best-phi"
+    predictor: str = "ridge"
     fqe: bool = True
     offline: bool = True
 
@@ -112,6 +113,8 @@ class EvaluationConfig:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
         if self.answer not in ANSWERS:
             raise ValueError(f"evaluation.answer={self.answer!r}: choose one of {sorted(ANSWERS)}")
+        if self.predictor not in PREDICTORS:
+            raise ValueError(f"evaluation.predictor={self.predictor!r}: choose one of {list(PREDICTORS)}")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
 

@@ -103,7 +103,8 @@ def rank_with_intervals(
       candidates: names the representation is chosen among (see ``rank_new_policies``).
 
     Returns:
-      (representation used, ranked policies).
+      (representation used, ranked policies), ordered by the ridge's prediction or, with
+      ``study.predictor = "gp"``, by the GP's mean.
     """
     chosen, predicted = rank_new_policies(values, fitted, new, candidates, study)
     features = np.concatenate([fitted[chosen], new[chosen]])
@@ -111,6 +112,8 @@ def rank_with_intervals(
     evidence = Evidence(np.concatenate([counts, np.zeros(num_new, dtype=int)]),
                         np.concatenate([values, np.zeros(num_new)]), episode_variance)
     post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed))
+    if study.predictor == "gp":
+        predicted = post.mean[len(values):]
     low, high = interval(post.mean, post.std, selection.level)
     order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
                         else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))

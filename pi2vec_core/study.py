@@ -16,11 +16,14 @@ from pi2vec_core.evaluation import (
     CVResult,
     RegressionConfig,
     best_phi_cross_validate,
+    collect_folds,
     cross_validate,
+    cv_splits,
     predict_returns,
     score_predictions,
     select_representation,
 )
+from pi2vec_core.uncertainty import Evidence, GPConfig, posterior
 
 BEST_PHI = "π2vec BEST-φ"
 ACTIONS = "Actions"
@@ -33,26 +36,35 @@ ANSWERS = {
     "best-joined": "every Ψ ⊕ Actions",
     "best-of-all": "every Ψ, Actions and every Ψ ⊕ Actions",
 }
+# What predicts the returns from the chosen representation: the paper's ridge, or the posterior
+# mean of the GP that already gives the intervals (nonlinear, on standardised features).
+PREDICTORS = ("ridge", "gp")
 
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """Outer CV (folds, repeats, seed), the ridge's alpha, and the answer rule (a key of ANSWERS)."""
+    """Outer CV (folds, repeats, seed), the ridge's alpha, the answer rule (a key of ANSWERS) and
+    its predictor (PREDICTORS)."""
 
     folds: int = 3
     repeats: int = 10
     seed: int = 0
     alpha: float = 1.0
     answer: str = "best-phi"
+    predictor: str = "ridge"
 
     def __post_init__(self) -> None:
         if self.answer not in ANSWERS:
             raise ValueError(f"answer={self.answer!r}: choose one of {sorted(ANSWERS)}")
+        if self.predictor not in PREDICTORS:
+            raise ValueError(f"predictor={self.predictor!r}: choose one of {PREDICTORS}")
 
 
-def answer_row(answer: str) -> str:
-    """The study-table row of the product's answer (BEST-φ's own row when the rule is BEST-φ)."""
-    return BEST_PHI if answer == "best-phi" else f"π2vec answer ({answer})"
+def answer_row(answer: str, predictor: str = "ridge") -> str:
+    """The study-table row of the product's answer (BEST-φ's own row for the paper's rule)."""
+    if (answer, predictor) == ("best-phi", "ridge"):
+        return BEST_PHI
+    return f"π2vec answer ({answer}{', GP mean' if predictor == 'gp' else ''})"
 
 
 def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray], psi_names: tuple[str, ...],
@@ -82,6 +94,7 @@ def run_study(
     unfitted: Mapping[str, np.ndarray],
     config: StudyConfig,
     answer_candidates: tuple[str, ...] = (),
+    evidence: Evidence | None = None,
 ) -> dict[str, CVResult]:
     """Cross-validate every representation on the measured policies.
 
@@ -90,7 +103,9 @@ def run_study(
       fitted: name -> [P, D] representations regressed to returns (Actions, each Ψ).
       best_phi_candidates: names in ``fitted`` that BEST-φ chooses among.
       answer_candidates: names the product's answer chooses among (``answer_pool``); its row is
-        added when the rule is not BEST-φ itself.
+        added unless the answer is BEST-φ with the ridge.
+      evidence: episode counts and variance behind ``values`` (for the GP predictor; default one
+        measurement each, noise fitted).
       unfitted: name -> [P] value estimates scored as they are (FQE, fully offline).
       config: folds, repeats, seed, ridge alpha.
 
@@ -106,13 +121,38 @@ def run_study(
         results[BEST_PHI] = best_phi_cross_validate(
             {n: fitted[n] for n in best_phi_candidates}, values, config.folds, config.repeats, config.seed, regression
         )
-    if config.answer != "best-phi" and len(answer_candidates) > 1:
-        results[answer_row(config.answer)] = best_phi_cross_validate(
-            {n: fitted[n] for n in answer_candidates}, values, config.folds, config.repeats, config.seed, regression
-        )
+    row = answer_row(config.answer, config.predictor)
+    if row != BEST_PHI and answer_candidates:
+        pool = {n: fitted[n] for n in answer_candidates}
+        if config.predictor == "gp":
+            results[row] = gp_answer_cross_validate(pool, evidence or Evidence(np.ones(len(values), int), values),
+                                                    config)
+        elif len(pool) > 1:
+            results[row] = best_phi_cross_validate(pool, values, config.folds, config.repeats, config.seed, regression)
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
+
+
+def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig) -> CVResult:
+    """The answer with the GP predictor, on the study's folds: per outer fold the representation is
+    chosen as the ranking chooses it (``ranking_representation`` on the training policies), then the
+    GP fitted on them predicts the held-out ones (one optimiser start: as the calibration check)."""
+    values = np.asarray(evidence.means, dtype=float)
+    splits = cv_splits(len(values), config.folds, config.repeats, config.seed)
+    chosen: list[str] = []
+
+    def predict_fold(train, test):
+        name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
+        chosen.append(name)
+        counts = np.array(evidence.counts)
+        counts[test] = 0
+        fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
+                           GPConfig(restarts=0, seed=config.seed))
+        return fitted.mean[test]
+
+    result = collect_folds(values, splits, config.folds, predict_fold)
+    return CVResult(result.per_fold, result.summary, result.predictions, tuple(chosen))
 
 
 def rank_new_policies(

@@ -84,10 +84,12 @@ def evaluate(
                 fitted[psi_name(f"{encoder}/{variant}")], weights, intercept, gamma
             )
     config = StudyConfig(evaluation["folds"], evaluation["repeats"], evaluation["seed"], evaluation["alpha"],
-                         evaluation.get("answer", "best-phi"))
+                         evaluation.get("answer", "best-phi"), evaluation.get("predictor", "ridge"))
     psi_names = tuple(psi_name(f"{e}/{v}") for e, v in labels)
     fitted, new, candidates = answer_pool(fitted, new, psi_names, config.answer)
-    results = run_study(values, fitted, psi_names if len(psi_names) > 1 else (), unfitted, config, candidates)
+    counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
+    results = run_study(values, fitted, psi_names if len(psi_names) > 1 else (), unfitted, config, candidates,
+                        Evidence(counts, values, episode_variance))
 
     predictions, metrics, rows = [], [], []
     for name, result in results.items():
@@ -100,7 +102,6 @@ def evaluate(
                      "oof": [float(v) for v in result.predictions[0]], "chosen": list(result.chosen),
                      "scale": "estimate" if name in unfitted else "return"})
     selection_config = SelectionConfig(**(selection or {}))
-    counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
     ranking = []
     if unmeasured:
         chosen, ranked = rank_with_intervals(values, counts, episode_variance, fitted, new, candidates, config,

@@ -6,6 +6,7 @@ import pytest
 
 from pi2vec_core.evaluation import cross_validate, select_representation
 from pi2vec_core.pipeline_config import EvaluationConfig
+from pi2vec_core.ranking import rank_with_intervals
 from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, StudyConfig, answer_pool, answer_row, join_blocks,
                                rank_new_policies, run_study, with_joined)
 
@@ -80,8 +81,8 @@ def test_selection_follows_the_criterion_of_the_inner_cross_validation():
     assert by_rho != by_regret  # this draw tells the two criteria apart
     assert select_representation(candidates, values, 3, 0, repeats=2, criterion="spearman") == by_rho
     assert select_representation(candidates, values, 3, 0, repeats=2, criterion="regret_at_1") == by_regret
-    with pytest.raises(ValueError, match="criterion='nmae'"):
-        select_representation(candidates, values, criterion="nmae")
+    with pytest.raises(ValueError, match="criterion=.mse."):
+        select_representation(candidates, values, criterion="mse")
 
 
 def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representation():
@@ -102,3 +103,30 @@ def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representatio
     assert name.endswith(JOINED)
     assert np.argmax(predicted) == np.argmax(values[12:])
     assert answer_row("best-phi") == BEST_PHI
+
+
+def test_gp_predictor_fits_a_nonlinear_return_the_ridge_cannot_and_ranks_by_its_mean():
+    # returns peak in the middle of a 1-d Ψ: a line through them is flat, the GP's mean is not
+    x = np.linspace(-2, 2, 15)[:, None]
+    values = 100 - 25 * x[:, 0] ** 2
+    measured = np.r_[0:15:2, 1:15:4]  # 11 measured, 4 new
+    new = np.setdiff1d(np.arange(15), measured)
+    fitted, fresh = {"π2vec a": x[measured]}, {"π2vec a": x[new]}
+    ridge = run_study(values[measured], fitted, (), {}, StudyConfig(folds=3, repeats=3), ("π2vec a",))
+    gp_config = StudyConfig(folds=3, repeats=3, predictor="gp")
+    gp = run_study(values[measured], fitted, (), {}, gp_config, ("π2vec a",))
+    row = answer_row("best-phi", "gp")
+    assert row == "π2vec answer (best-phi, GP mean)" and BEST_PHI not in gp
+    assert gp[row].summary["nmae"].mean < 0.5 * ridge["π2vec a"].summary["nmae"].mean
+    assert gp[row].chosen == ("π2vec a",) * 9
+    counts = np.ones(len(measured), dtype=int)
+    _, ranked = rank_with_intervals(values[measured], counts, None, fitted, fresh, ("π2vec a",), gp_config)
+    assert [r.predicted_return for r in ranked] == [r.gp_mean for r in ranked]
+    assert new[ranked[0].index] == 7  # x = 0, the best policy
+    _, by_ridge = rank_with_intervals(values[measured], counts, None, fitted, fresh, ("π2vec a",),
+                                      StudyConfig(folds=3, repeats=3))
+    assert [r.predicted_return for r in by_ridge] != [r.gp_mean for r in by_ridge]
+    with pytest.raises(ValueError, match="predictor='lasso'"):
+        StudyConfig(predictor="lasso")
+    with pytest.raises(ValueError, match="evaluation.predictor='lasso'"):
+        EvaluationConfig(predictor="lasso")

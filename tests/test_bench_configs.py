@@ -32,8 +32,11 @@ def test_paper_best_phi_is_the_lowest_regret_encoder_and_the_average_spans_setti
     a = {"Actions": {"nmae": 0.2, "spearman": 0.8, "regret_at_1": 0.1},
          "π2vec state": {"nmae": 0.3, "spearman": 0.5, "regret_at_1": 0.4},
          "π2vec random": {"nmae": 0.4, "spearman": 0.6, "regret_at_1": 0.2},
-         "π2vec BEST-φ": {"nmae": 0.1, "spearman": 0.9, "regret_at_1": 0.0}}
-    assert oracle_best_phi(a) == a["π2vec random"]  # Actions and our BEST-φ are not candidates
+         "π2vec BEST-φ": {"nmae": 0.1, "spearman": 0.9, "regret_at_1": 0.0},
+         "π2vec state ⊕ Actions": {"nmae": 0.1, "spearman": 0.9, "regret_at_1": 0.0},
+         "π2vec answer (best-of-all)": {"nmae": 0.1, "spearman": 0.9, "regret_at_1": 0.0}}
+    # Actions, our BEST-φ, our answer and the joined representations are not candidates
+    assert oracle_best_phi(a) == a["π2vec random"]
     b = {**a, "π2vec state": {"nmae": 0.5, "spearman": 0.7, "regret_at_1": 0.6}}
     table = average_table([a, b])
     assert "| π2vec state | 0.400 ± 0.196 | 0.600 ± 0.196 | 0.500 ± 0.196 | 2 |" in table

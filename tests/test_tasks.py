@@ -8,11 +8,13 @@ import pytest
 
 from pi2vec_core.pipeline_config import load_config
 from pi2vec_core.policies import PolicyLoadError, policy_identity
+from pi2vec_core.study import join_blocks
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from tasks.data import build_zoo, collect_dataset, measure_return
 from tasks.evaluate import evaluate, recommend
 from tasks.features import encode_view, prepare_features
+from tasks.ranking import load_state
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.report import report
 
@@ -146,6 +148,18 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     assert scales["FQE (OPE)"] == "estimate" and scales["Actions"] == scales["π2vec BEST-φ"] == "return"
     assert "plot each estimate on its own scale" in (directory / "report.md").read_text()
     json.dumps(result)  # task results stay small and serialisable
+
+    # another answer rule: its row joins the table, and `pi2vec rank` (catalog only) rebuilds its pool
+    catalog.start_run("run-2", {}, "drawer-open-v3")
+    joined = evaluate.fn(store, "run-2", "drawer-open-v3", dataset, dataset["key"], policies, labels,
+                         {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": False,
+                          "answer": "best-of-all"}, 0.99)
+    names = [row["representation"] for row in joined["rows"]]
+    assert "π2vec answer (best-of-all)" in names and "π2vec state ⊕ Actions" in names
+    state = load_state(catalog, "run-2")
+    assert state.study.answer == "best-of-all" and "π2vec Δrandom ⊕ Actions" in state.candidates
+    parts = [state.representations["π2vec state"], state.representations["Actions"]]
+    np.testing.assert_allclose(state.representations["π2vec state ⊕ Actions"], join_blocks(parts))
 
 
 def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset):
