@@ -23,9 +23,9 @@ import numpy as np
 from scipy.optimize import nnls
 
 from pi2vec_core.evaluation import (RegressionConfig, best_phi_cross_validate, collect_folds, cross_validate,
-                                    cv_splits, fit_regressor, select_representation)
-from pi2vec_core.study import JOINED, join_blocks, with_joined
-from pi2vec_core.uncertainty import Evidence, GPConfig, posterior
+                                    cv_splits, fit_regressor)
+from pi2vec_core.study import JOINED, StudyConfig, gp_answer_cross_validate, join_blocks, with_joined
+from pi2vec_core.uncertainty import Evidence
 
 DECIDE = ("assembly-v3", "button-press-v3")
 FOLDS = 3
@@ -86,19 +86,10 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
         matrix = join_blocks([reps[n] for n in sorted(reps)])
         return fit_regressor(matrix[train], values[train], ridge).predict(matrix[test])
 
-    def gp_mean(matrix, train, test):
-        counts = np.zeros(len(values), dtype=int)
-        counts[train] = 1
-        return posterior(matrix, Evidence(counts, values), None, GPConfig(restarts=0, seed=seed)).mean[test]
+    study = StudyConfig(FOLDS, repeats, seed)
 
-    def gp_on(name):
-        return folds_of(lambda train, test: gp_mean(joined[name], train, test))
-
-    def gp_on_selected(pool):
-        def predict(train, test):
-            name = select_representation({n: joined[n][train] for n in pool}, values[train], FOLDS, seed, ridge)
-            return gp_mean(joined[name], train, test)
-        return folds_of(predict)
+    def gp_answer(pool):  # the product's code path for evaluation.predictor = "gp"
+        return gp_answer_cross_validate({n: joined[n] for n in pool}, Evidence(np.ones(len(values), int), values), study)
 
     def with_alphas(pool):
         # ridge with α on X·s predicts as ridge with α/s² on X: α ∈ {0.1, 1, 10} as three candidates
@@ -111,12 +102,9 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
         "BEST-φ by inner ρ": best({n: reps[n] for n in psis}, criterion="spearman"),
         "BEST-φ or Actions": best(reps),
         "BEST of Ψ ⊕ Actions": best(joins),
-        "BEST of Ψ ⊕ Actions, inner × 3": best(joins, inner_repeats=3),
-        "BEST of Ψ ⊕ Actions by inner ρ": best(joins, criterion="spearman"),
         "BEST of Ψ, Actions, Ψ ⊕ Actions": best({**reps, **joins}),
         "BEST of Ψ, Actions, Ψ ⊕ Actions by inner LOO NMAE": best({**reps, **joins}, inner_folds=len(values),
                                                                  criterion="nmae"),
-        "BEST of Ψ ⊕ Actions by inner LOO NMAE": best(joins, inner_folds=len(values), criterion="nmae"),
         "BEST of all, α ∈ {0.1, 1, 10} by inner CV": best(with_alphas({**reps, **joins})),
         "BEST-φ, α ∈ {0.1, 1, 10} by inner CV": best(with_alphas({n: reps[n] for n in psis})),
         "Ψ state ⊕ Actions": cross_validate(joins["π2vec state" + JOINED], values, FOLDS, repeats, seed, ridge),
@@ -127,11 +115,13 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
     random = [n for n in psis if n.startswith("π2vec random")]
     if random:
         rules["Ψ random ⊕ Actions"] = cross_validate(joins[random[0] + JOINED], values, FOLDS, repeats, seed, ridge)
-    if gp:  # the GP's posterior mean as the predictor (ranking today uses the ridge)
-        rules["GP mean on Actions"] = gp_on(ACTIONS)
-        rules["GP mean on Ψ state ⊕ Actions"] = gp_on("π2vec state" + JOINED)
-        rules["GP mean on BEST-φ (ridge inner CV picks)"] = gp_on_selected(psis)
-        rules["GP mean on BEST of Ψ, Actions, Ψ ⊕ Actions"] = gp_on_selected(tuple(sorted(joined)))
+    if gp:  # the GP's posterior mean as the predictor (evaluation.predictor = "gp")
+        rules["GP mean on Actions"] = gp_answer((ACTIONS,))
+        rules["GP mean on Ψ state ⊕ Actions"] = gp_answer(("π2vec state" + JOINED,))
+        rules["GP mean, best-phi (BEST-φ's pick)"] = gp_answer(psis)
+        rules["GP mean, best-phi-or-actions"] = gp_answer(psis + (ACTIONS,))
+        rules["GP mean, best-joined"] = gp_answer(tuple(joins))
+        rules["GP mean, best-of-all"] = gp_answer(tuple(sorted(joined)))
     return rules
 
 

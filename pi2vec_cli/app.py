@@ -201,11 +201,13 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
 
 def print_evaluation(evaluation: dict) -> None:
     """One setting's metrics table, interval coverage, ranking and recommendation."""
-    from storage.reports import HEADERS, results_table
+    from storage.reports import HEADERS, answer_line, results_table
 
     typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
     for row in results_table(evaluation):
         typer.echo("| " + " | ".join(row) + " |")
+    if answer_line(evaluation):
+        typer.echo("\n" + answer_line(evaluation))
     calibrated = evaluation.get("calibration")
     if calibrated:
         typer.echo(f"\nGP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "

@@ -37,6 +37,16 @@ def neighbours_cell(entry: dict) -> str:
     return ", ".join(f"{n['name']} ({n['measured_return']:.1f})" for n in entry.get("neighbours") or [])
 
 
+def answer_line(evaluation: dict) -> str | None:
+    """How the ranking was made: the answer rule, the representation it chose, the predictor."""
+    answer = evaluation.get("answer")
+    if not answer:
+        return None
+    predictor = "the GP's posterior mean" if answer["predictor"] == "gp" else "ridge regression"
+    return (f"Ranking ({answer['row']}): {evaluation['ranked_with']}, chosen by inner cross-validation among "
+            f"{', '.join(answer['pool'])}; predicted by {predictor}.")
+
+
 def markdown(run_id: str, evaluation: dict) -> str:
     lines = [f"# pi2vec run {run_id}", "", f"Setting: **{evaluation['setting']}**, "
              f"{len(evaluation['values'])} measured policies; mean ± 95% interval over cross-validation folds.", "",
@@ -47,6 +57,8 @@ def markdown(run_id: str, evaluation: dict) -> str:
         lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
                       f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out measured returns "
                       f"(mean width {calibrated['mean_width']:.1f})."]
+    if answer_line(evaluation):
+        lines += ["", answer_line(evaluation)]
     lines += ["", "![predicted vs true](scatter.png)", "", OWN_SCALE_NOTE, "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
     if evaluation["ranking"]:
         lines += ["| rank | checkpoint | predicted return | GP mean [interval] | nearest measured | note | representation |",

@@ -11,7 +11,7 @@ from pi2vec_core.encoders import transition_features
 from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
-from pi2vec_core.study import StudyConfig, answer_pool, ranking_representation, run_study
+from pi2vec_core.study import StudyConfig, answer_pool, answer_row, ranking_representation, run_study
 from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
@@ -131,7 +131,9 @@ def evaluate(
                                                       [p["policy_id"] for p in policies], config,
                                                       selection_config.to_dict()))
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],
-            "ranking": ranking, "ranked_with": chosen, "calibration": calibrated}
+            "ranking": ranking, "ranked_with": chosen, "calibration": calibrated,
+            "answer": {"rule": config.answer, "predictor": config.predictor,
+                       "row": answer_row(config.answer, config.predictor), "pool": list(candidates)}}
 
 
 @task(name="recommend")

@@ -158,6 +158,8 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     assert "π2vec answer (best-of-all)" in names and "π2vec state ⊕ Actions" in names
     state = load_state(catalog, "run-2")
     assert state.study.answer == "best-of-all" and "π2vec Δrandom ⊕ Actions" in state.candidates
+    text = (Path(report.fn(str(tmp_path / "reports"), "run-2", joined)) / "report.md").read_text()
+    assert f"Ranking (π2vec answer (best-of-all)): {joined['ranked_with']}, chosen by inner cross-validation" in text
     parts = [state.representations["π2vec state"], state.representations["Actions"]]
     np.testing.assert_allclose(state.representations["π2vec state ⊕ Actions"], join_blocks(parts))
 
