@@ -99,8 +99,9 @@ class EvaluationConfig:
     canonical_seed: int = 0
     canonical_states: str = "uniform"
     alpha: float = 1.0
-    answer: str = "best-phi"
-    predictor: str = "ridge"
+    # Chosen on the camera-policy study's assembly and button-press settings (docs/RESULTS.md).
+    answer: str = "best-joined"
+    predictor: str = "gp"
     fqe: bool = True
     offline: bool = True
 
