@@ -61,14 +61,32 @@ def main() -> None:
     parser.add_argument("--clip", help="open_clip checkpoint (adds CLIP / ΔCLIP)")
     parser.add_argument("--vit", help="timm ViT checkpoint (adds ViT / ΔViT)")
     parser.add_argument("--store", type=Path, default=Path("bench-store/camera-study"))
+    parser.add_argument("--table", action="store_true",
+                        help="print the tables of the settings already run (their JSON files) and run nothing")
     args = parser.parse_args()
     work = args.store / "camera-study"
     work.mkdir(parents=True, exist_ok=True)
+    if args.table:
+        return print_tables(args, work)
     with prefect_api():  # one server for this process and its Dask workers (else each starts its own)
         study(args, work)
 
 
+def print_tables(args: argparse.Namespace, work: Path) -> None:
+    per_setting = []
+    for name in (f"{t}@{c}" for t in args.tasks for c in args.cameras):
+        path = work / f"{name.replace('@', '-')}.json"
+        if path.exists():
+            evaluation = json.loads(path.read_text())
+            per_setting.append(setting_rows(f"{name}: {returns_line(evaluation)}", evaluation))
+    print(f"\n### average over {len(per_setting)} camera settings\n")
+    print(average_table(per_setting))
+
+
 def study(args: argparse.Namespace, work: Path) -> None:
+    # a setting's cost is kept from the run that built it (a resumed run costs seconds)
+    built = {s["setting"]: s["seconds"] for s in json.loads((work / "summary.json").read_text())} \
+        if (work / "summary.json").exists() else {}
     summary, per_setting = [], []
     for task in args.tasks:
         for camera in args.cameras:
@@ -95,7 +113,8 @@ def study(args: argparse.Namespace, work: Path) -> None:
             seconds = json.dumps({k: round(v) for k, v in cost.items()})
             rows = setting_rows(f"{name}: {returns_line(evaluation)}; seconds {seconds}", evaluation)
             per_setting.append(rows)
-            summary.append({"setting": name, "seconds": cost, "rows": rows})
+            kept = {part: max(cost[part], built.get(name, {}).get(part, 0.0)) for part in cost}
+            summary.append({"setting": name, "seconds": kept, "this_run_seconds": cost, "rows": rows})
             (work / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"\n### average over {len(per_setting)} camera settings\n")
     print(average_table(per_setting))
