@@ -206,8 +206,9 @@ def print_evaluation(evaluation: dict) -> None:
     typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
     for row in results_table(evaluation):
         typer.echo("| " + " | ".join(row) + " |")
-    if answer_line(evaluation):
-        typer.echo("\n" + answer_line(evaluation))
+    answer = answer_line(evaluation)
+    if answer:
+        typer.echo("\n" + answer)
     calibrated = evaluation.get("calibration")
     if calibrated:
         typer.echo(f"\nGP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "

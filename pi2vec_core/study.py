@@ -7,6 +7,7 @@ estimates (FQE, fully-offline ⟨Ψ, w⟩). All share the same folds.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -151,8 +152,7 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
                            GPConfig(restarts=0, seed=config.seed))
         return fitted.mean[test]
 
-    result = collect_folds(values, splits, config.folds, predict_fold)
-    return CVResult(result.per_fold, result.summary, result.predictions, tuple(chosen))
+    return dataclasses.replace(collect_folds(values, splits, config.folds, predict_fold), chosen=tuple(chosen))
 
 
 def rank_new_policies(

@@ -57,8 +57,9 @@ def markdown(run_id: str, evaluation: dict) -> str:
         lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
                       f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out measured returns "
                       f"(mean width {calibrated['mean_width']:.1f})."]
-    if answer_line(evaluation):
-        lines += ["", answer_line(evaluation)]
+    answer = answer_line(evaluation)
+    if answer:
+        lines += ["", answer]
     lines += ["", "![predicted vs true](scatter.png)", "", OWN_SCALE_NOTE, "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
     if evaluation["ranking"]:
         lines += ["| rank | checkpoint | predicted return | GP mean [interval] | nearest measured | note | representation |",
