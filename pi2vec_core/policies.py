@@ -29,7 +29,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from pi2vec_core.checkpoint_archive import (UnreadableArchiveError, UnsafeArchiveError, checked_export_archive,
+                                            forbid_unrestricted_torch_unpickling)
 from pi2vec_core.domains import IMAGE_PREFIX, STATE_INPUT, camera_of
+
+forbid_unrestricted_torch_unpickling()  # a checkpoint, cache record or weights file never runs a pickle's code
 
 EXPERT_PREFIX = "expert:"
 ACTION_TOLERANCE = 1e-4
@@ -189,15 +193,22 @@ def _static_batch_of(program) -> int | None:
 def _open_checkpoint(path: Path, data: bytes):
     """(callable, static batch) of a ``.pt2`` program or a TorchScript file."""
     if path.suffix == ".pt2":
+        unreadable = (f"policy checkpoint {str(path)!r} is not a readable torch.export program ({{}}): save it with "
+                      "torch.export.save(torch.export.export(model, example_inputs), path); "
+                      "a truncated copy fails the same way")
+        try:
+            archive = checked_export_archive(data)
+        except UnreadableArchiveError as error:
+            raise PolicyLoadError(unreadable.format(error)) from None
+        except UnsafeArchiveError as error:
+            raise PolicyLoadError(f"policy checkpoint {str(path)!r} was not opened: {error}") from None
         try:
             with _EXPORT_LOAD_LOCK:
-                program = torch.export.load(io.BytesIO(data))
+                program = torch.export.load(archive)
+                module = program.module(check_guards=False)  # guards would be Python compiled from the archive
         except Exception as error:
-            raise PolicyLoadError(
-                f"policy checkpoint {str(path)!r} is not a readable torch.export program ({type(error).__name__}): "
-                "save it with torch.export.save(torch.export.export(model, example_inputs), path); "
-                "a truncated copy fails the same way") from None
-        return program.module(), _static_batch_of(program)
+            raise PolicyLoadError(unreadable.format(type(error).__name__)) from None
+        return module, _static_batch_of(program)
     try:
         return torch.jit.load(io.BytesIO(data), map_location="cpu").eval(), None
     except Exception as error:
