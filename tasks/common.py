@@ -2,20 +2,23 @@
 
 A task's cache key = its inputs (content hashes, configs, paths) + the code it runs: its own
 definition, the helpers it calls and the project modules in its import closure
-(tasks/code_digest.py). Results are persisted under ``<store>/prefect-results``, so a cache
-hit survives across processes and runs.
+(tasks/code_digest.py). Results are persisted under ``<store>/prefect-results`` as plain JSON
+(tasks/result_records.py: a store holds data, not code), so a cache hit survives across
+processes and runs.
 """
 
 from __future__ import annotations
 
+import hashlib
 import re
-
 from pathlib import Path
 
 from prefect import Task
 from prefect.cache_policies import INPUTS, CacheKeyFnPolicy
+from prefect.settings import PREFECT_API_URL
 
 from tasks.code_digest import code_digest
+from tasks.result_records import PlainJSON, StoreResultFiles
 
 RESULTS_DIR = "prefect-results"
 
@@ -28,12 +31,27 @@ def task_code_key(context, parameters) -> str:
 CONTENT_CACHE = INPUTS + CacheKeyFnPolicy(cache_key_fn=task_code_key)
 
 
+_SAVED_RESULT_FILES: dict[tuple[str, str], StoreResultFiles] = {}
+
+
+def store_result_files(store: str | Path) -> StoreResultFiles:
+    """The store's result-files block, saved once per (store, Prefect server): Prefect takes only saved blocks."""
+    basepath = str(Path(store).resolve() / RESULTS_DIR)
+    key = (basepath, PREFECT_API_URL.value() or "")
+    if key not in _SAVED_RESULT_FILES:
+        block = StoreResultFiles(basepath=basepath)
+        block.save(f"pi2vec-results-{hashlib.sha256(basepath.encode()).hexdigest()[:16]}", overwrite=True)
+        _SAVED_RESULT_FILES[key] = block
+    return _SAVED_RESULT_FILES[key]
+
+
 def in_store(task: Task, store: str | Path) -> Task:
     """``task`` with results and cache records persisted under the store."""
     # The cache record lives beside the result (one file per cache key) in result_storage.
     return task.with_options(
         persist_result=True,
-        result_storage=Path(store).resolve() / RESULTS_DIR,
+        result_storage=store_result_files(store),
+        result_serializer=PlainJSON(),
         cache_policy=CONTENT_CACHE,
     )
 

@@ -6,6 +6,8 @@ checkpoint; a changed encoder config reruns only that encoder's branch, and swit
 restores the earlier Ψ. A broken checkpoint fails alone.
 """
 
+import base64
+import json
 import re
 from pathlib import Path
 
@@ -15,6 +17,8 @@ from prefect.testing.utilities import prefect_test_harness
 from flows.pipeline import pipeline
 from conftest import flat, save_checkpoint
 from storage.catalog import Catalog
+from tasks.result_records import checked_record
+from tests.crafted_archives import pickle_payload
 
 TINY = Path(__file__).parent / "configs" / "tiny.toml"
 ZOO = 5
@@ -67,6 +71,24 @@ def test_rerun_is_all_cache_hits(store, first):
         if task not in ("verify-dataset", "register-policies", "record-outcomes", "aggregate", "evaluate", "recommend",
                         "report"):  # these run every time by design
             assert states.get("Completed", 0) == 0, (task, states)
+
+
+def test_a_crafted_or_truncated_cache_record_is_a_miss_and_never_runs(store, first, tmp_path):
+    """A store holds data, not code: a record naming pickle is ignored (the task reruns), as is a truncated one."""
+    records = {path: json.loads(path.read_bytes()) for path in (store / "prefect-results").iterdir()}
+    act_records = sorted(path for path, record in records.items() if "/actions/" in record["result"])
+    crafted, truncated = act_records[:2]
+    marker = tmp_path / "payload-ran"
+    record = records[crafted]
+    record["metadata"]["serializer"] = {"type": "pickle", "picklelib": "cloudpickle", "picklelib_version": None}
+    record["result"] = base64.b64encode(pickle_payload(marker)).decode()
+    crafted.write_text(json.dumps(record))
+    truncated.write_bytes(truncated.read_bytes()[:50])
+    again = run(store)
+    assert not marker.exists()
+    assert counts(again, "act")[0] == 2 and counts(again, "train-psi")[0] == 0  # same actions: ψ stays cached
+    for path in (crafted, truncated):
+        checked_record(path.read_bytes(), str(path))  # rewritten as plain JSON
 
 
 def test_new_checkpoint_runs_only_its_branch_and_is_ranked(store, first, tmp_path_factory):

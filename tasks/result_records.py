@@ -1,0 +1,115 @@
+"""Cache records that hold data, not code.
+
+Prefect's default result serializer is cloudpickle, and a record names its own serializer (a
+record could ask for pickle, or for a JSON decoder that imports any function by name), so a store
+on a shared disk would be code that every cache hit runs. Here every task result is plain JSON,
+and the store's result files are read through ``StoreResultFiles``, which hands Prefect only a
+record whose serializer is exactly ``PlainJSON`` and whose result parses as JSON: anything else —
+a crafted record, a truncated one, an old cloudpickle one — is a cache miss and the task reruns.
+Records are written to a temporary name and renamed, so a kill leaves no half-written record.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from prefect.filesystems import LocalFileSystem
+from prefect.serializers import Serializer
+from prefect.utilities.asyncutils import run_sync_in_worker_thread
+from prefect._internal.compatibility.async_dispatch import async_dispatch
+
+SERIALIZER_TYPE = "pi2vec-json"
+
+
+class UntrustedRecordError(ValueError):
+    """A file in the store's results that is not a plain-JSON record written by pi2vec."""
+
+
+def _plain(value: Any) -> Any:
+    """JSON for the few non-JSON types a task result may hold; anything else is a bug to surface."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"a task result holds a {type(value).__name__}, which is not plain data; "
+                    "return numbers, strings, lists and dicts")
+
+
+class PlainJSON(Serializer):
+    """Task results as JSON text: numbers, strings, lists, dicts (tuples come back as lists)."""
+
+    type: Literal["pi2vec-json"] = SERIALIZER_TYPE
+
+    def dumps(self, obj: Any) -> bytes:
+        return json.dumps(obj, default=_plain, ensure_ascii=False).encode()
+
+    def loads(self, blob: bytes) -> Any:
+        return json.loads(blob)
+
+
+def checked_record(content: bytes, label: str) -> bytes:
+    """``content`` if it is a record of a PlainJSON result; raises UntrustedRecordError otherwise."""
+    try:
+        record = json.loads(content)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise UntrustedRecordError(f"{label} is not JSON (truncated, or not written by pi2vec)") from None
+    if not isinstance(record, dict) or set(record) != {"metadata", "result"}:
+        raise UntrustedRecordError(f"{label} is not a result record")
+    metadata, result = record["metadata"], record["result"]
+    if not isinstance(metadata, dict) or metadata.get("serializer") != {"type": SERIALIZER_TYPE}:
+        raise UntrustedRecordError(f"{label} names another serializer than {SERIALIZER_TYPE!r}")
+    if not isinstance(result, str):
+        raise UntrustedRecordError(f"{label} holds a result that is not JSON text")
+    try:
+        json.loads(result)
+    except json.JSONDecodeError:
+        raise UntrustedRecordError(f"{label} holds a result that is not JSON") from None
+    return content
+
+
+def _write_atomically(path: Path, content: bytes) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists() and not path.is_file():
+        raise ValueError(f"Path {path} already exists and is not a file.")
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(content)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return str(path)
+
+
+class StoreResultFiles(LocalFileSystem):
+    """The store's ``prefect-results/``: only plain-JSON records are read; writes are atomic."""
+
+    _block_type_name = "pi2vec store results"
+
+    def _read_checked(self, path: str) -> bytes:
+        resolved = self._resolve_path(path)
+        if not resolved.is_file():
+            raise ValueError(f"Path {resolved} does not exist.")
+        return checked_record(resolved.read_bytes(), f"cache record {resolved}")
+
+    async def aread_path(self, path: str) -> bytes:
+        return await run_sync_in_worker_thread(self._read_checked, path)
+
+    @async_dispatch(aread_path)
+    def read_path(self, path: str) -> bytes:
+        return self._read_checked(path)
+
+    async def awrite_path(self, path: str, content: bytes) -> str:
+        return await run_sync_in_worker_thread(_write_atomically, self._resolve_path(path), content)
+
+    @async_dispatch(awrite_path)
+    def write_path(self, path: str, content: bytes) -> str:
+        return _write_atomically(self._resolve_path(path), content)
