@@ -18,27 +18,33 @@ from prefect.events.schemas.deployment_triggers import DeploymentEventTrigger
 
 from deploy.watch import EVENT
 from flows.pipeline import pipeline
+from pi2vec_core.checkpoint_files import checkpoint_file_problem
 from storage.catalog import Catalog
 
 
 @flow(name="pi2vec-checkpoint-landed")
-def on_checkpoint(checkpoint: str, config_path: str, store: str, reports_root: str = "reports") -> dict:
+def on_checkpoint(checkpoint: str, config_path: str, store: str, reports_root: str | None = None) -> dict:
     """Register ``checkpoint`` in the store and re-rank (only its branch trains)."""
     path = Path(checkpoint)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {checkpoint} from the event does not exist (moved or deleted?)")
+    problem = checkpoint_file_problem(path)
+    if problem:  # never registered, so never retried
+        raise ValueError(f"not registered: {problem}")
     Catalog(store).register_checkpoint(str(path.resolve()))
     result = pipeline(config_path=config_path, store=store, reports_root=reports_root)
     return {"run_id": result["run_id"], "ranking": result["evaluation"]["ranking"],
             "failures": result["failures"], "task_states": result["task_states"]}
 
 
-def build_deployments(config_path: str, store: str, reports_root: str, interval: float | None = None,
+def build_deployments(config_path: str, store: str, reports_root: str | None = None, interval: float | None = None,
                       cron: str | None = None):
+    """The two deployments; reports go to ``reports_root`` (default ``<store>/reports``), made absolute."""
     if interval is not None and cron is not None:
         raise ValueError("give either an interval or a cron schedule, not both")
-    parameters = {"config_path": str(Path(config_path).resolve()), "store": str(Path(store).resolve()),
-                  "reports_root": str(Path(reports_root).resolve())}
+    store = str(Path(store).resolve())
+    parameters = {"config_path": str(Path(config_path).resolve()), "store": store,
+                  "reports_root": str(Path(reports_root).resolve() if reports_root else Path(store) / "reports")}
     rerank = pipeline.to_deployment(
         name="rerank", parameters=parameters, interval=interval, cron=cron,
         description="Re-rank the store on a schedule (incremental: only changed branches run).",
@@ -57,7 +63,7 @@ def build_deployments(config_path: str, store: str, reports_root: str, interval:
 POLL_SECONDS = 1.0  # how often the runner asks the server for triggered runs (Prefect's default: 10 s)
 
 
-def serve_pipeline(config_path: str, store: str, reports_root: str, interval: float | None = None,
+def serve_pipeline(config_path: str, store: str, reports_root: str | None, interval: float | None = None,
                    cron: str | None = None, poll_seconds: float = POLL_SECONDS) -> None:
     """Block serving both deployments; one flow run at a time (they share the store)."""
     serve(*build_deployments(config_path, store, reports_root, interval, cron), limit=1, query_seconds=poll_seconds)
@@ -69,7 +75,7 @@ if __name__ == "__main__":  # entry point of deploy/prefect.yaml's process worke
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="configs/quickstart.toml")
     parser.add_argument("--store", default="pi2vec-store")
-    parser.add_argument("--reports", default="reports")
+    parser.add_argument("--reports", default=None, help="default: <store>/reports")
     parser.add_argument("--interval", type=float, default=None)
     parser.add_argument("--cron", default=None)
     arguments = parser.parse_args()

@@ -14,12 +14,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from pi2vec_core.checkpoint_files import CHECKPOINT_SUFFIXES
 from storage.files import sha256_file, write_json
 
 EVENT = "pi2vec.checkpoint.landed"
 TEMPORARY_SUFFIXES = (".tmp", ".part", ".partial", ".crdownload")
 PATTERN = "*.pt*"  # TorchScript .pt and torch.export .pt2
-CHECKPOINT_SUFFIXES = (".pt", ".pt2")
 
 
 @dataclass(frozen=True)

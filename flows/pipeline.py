@@ -31,6 +31,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 from pi2vec_core.pipeline_config import PipelineConfig, encoder_label, load_config
 from pi2vec_core.domains import camera_of, setting_name
 from pi2vec_core.policies import declared_inputs, is_expert_spec, policy_identity, read_sidecar
+from pi2vec_core.stopping import stop_on_interrupt
 from storage.catalog import Catalog
 from storage.files import ensure_store, sha256_json, store_lock
 from tasks.common import in_store
@@ -176,50 +177,80 @@ def known_measurement(policy: dict, measured: dict | None) -> dict | None:
 @flow(name="policies", validate_parameters=False)
 def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: list[dict], refresh: bool,
                    ) -> tuple:
-    """Register every policy, measure the zoo's returns, act on the dataset; report failures per policy."""
+    """Measure the zoo's returns, act on the dataset, register every policy; report failures per policy.
+
+    A policy is its bytes in a setting. A file's own fault (its sidecar, the inputs it declares) fails
+    that file alone, kept on its registered row: while another file with the same bytes works, the
+    policy is ranked through that one and no failed row is written for the bytes."""
     ledger = Ledger()
-    policies, failures = [], {}
+    candidates, failures = [], {}
     for member in members:
         try:
             policy_id = policy_identity(member["reference"])
         except (FileNotFoundError, ValueError) as error:
             failures[member["name"]] = str(error)
             continue
-        policies.append({**member, "policy_id": policy_id, "task": member["setting"]})
-    registered = ledger.settle({"register": submit_uncached(register_policies, store=store, policies=policies)})
-    if isinstance(registered["register"], Exception):
-        raise registered["register"]
+        candidates.append({**member, "policy_id": policy_id, "task": member["setting"]})
     gt = config.ground_truth
     measures = {
         p["policy_id"]: submit(ledger, measure_return, store, refresh, reference=p["reference"], policy_id=p["policy_id"],
                                env_task=config.zoo.task, episodes=gt.episodes, seed=gt.seed,
                                max_episode_steps=gt.max_episode_steps)
-        for p in policies if p["measure"]
+        for p in candidates if p["measure"]
     }
-    actions = {
-        p["policy_id"]: submit(ledger, act, store, refresh, store=store, reference=p["reference"], policy_id=p["policy_id"],
+    actions = {  # per file: two copies of the same bytes may declare different inputs
+        p["reference"]: submit(ledger, act, store, refresh, store=store, reference=p["reference"], policy_id=p["policy_id"],
                                dataset_path=dataset["path"], dataset_sha=dataset["sha"], inputs_key=p.get("inputs_key", ""))
-        for p in policies
+        for p in candidates if not p["metadata"].get("sidecar_error")
     }
     measured, acted = ledger.settle(measures), ledger.settle(actions)
-    ready, outcomes = [], []
-    for policy in policies:
-        pid = policy["policy_id"]
-        error = acted[pid] if isinstance(acted[pid], Exception) else measured.get(pid) if isinstance(measured.get(pid), Exception) else None
-        error = error or policy["metadata"].get("sidecar_error")
-        measurement = known_measurement(policy, None if isinstance(measured.get(pid), Exception) else measured.get(pid))
-        outcomes.append({"policy_id": pid, "task": policy["task"], "measurement": measurement,
-                         "error": None if error is None else str(error)})
-        if error is not None:
-            failures[policy["name"]] = str(error)
-            continue
-        ready.append(policy)
-    recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, outcomes=outcomes)})["record"]
+    copies: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for policy in candidates:
+        copies[(policy["policy_id"], policy["task"])].append(policy)
+    errors = {p["reference"]: member_error(p, acted, measured) for p in candidates}
+    ranked_as = {}  # policy_id -> a file of those bytes that works, in whichever setting
+    for policy in candidates:
+        if errors[policy["reference"]] is None:
+            ranked_as.setdefault(policy["policy_id"], policy["name"])
+    policies, ready, outcomes, file_errors = [], [], [], {}
+    for (pid, setting), files in copies.items():
+        good = [p for p in files if errors[p["reference"]] is None]
+        for policy in files:
+            error = errors[policy["reference"]]
+            if policy["kind"] == "checkpoint":
+                file_errors[policy["reference"]] = error
+            if error is not None:
+                alone = f" (this file only: {ranked_as[pid]}, the same bytes, is ranked)" if pid in ranked_as else ""
+                failures[policy["name"]] = error + alone
+        if not good and pid in ranked_as:
+            continue  # only these files failed, not the policy: no failed row for its bytes
+        chosen = good[0] if good else files[0]
+        policies.append(chosen)
+        measurement = known_measurement(chosen, None if isinstance(measured.get(pid), Exception) else measured.get(pid))
+        outcomes.append({"policy_id": pid, "task": setting, "measurement": measurement,
+                         "error": None if good else errors[chosen["reference"]]})
+        if good:
+            ready.append(chosen)
+    registered = ledger.settle({"register": submit_uncached(register_policies, store=store, policies=policies)})
+    if isinstance(registered["register"], Exception):
+        raise registered["register"]
+    recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, outcomes=outcomes,
+                                                        file_errors=file_errors)})["record"]
     if isinstance(recorded, Exception):
         raise recorded
     for policy in ready:  # the catalog's value: episodes recorded with `pi2vec measure` count too
         policy["measured_return"] = recorded[policy["task"]].get(policy["policy_id"])
-    return ready, {p["policy_id"]: acted[p["policy_id"]] for p in ready}, failures, ledger.summary()
+    return ready, {p["policy_id"]: acted[p["reference"]] for p in ready}, failures, ledger.summary()
+
+
+def member_error(member: dict, acted: dict, measured: dict) -> str | None:
+    """What failed for one file of a policy: its sidecar, acting on the dataset, or its rollouts."""
+    if member["metadata"].get("sidecar_error"):
+        return member["metadata"]["sidecar_error"]
+    for result in (acted.get(member["reference"]), measured.get(member["policy_id"])):
+        if isinstance(result, Exception):
+            return str(result)
+    return None
 
 
 def rankable_settings(policies: list[dict], folds: int) -> tuple[dict[str, list[dict]], dict[str, str]]:
@@ -383,14 +414,17 @@ class StageClock:
 
 
 @flow(name="pi2vec-pipeline", task_runner=ThreadPoolTaskRunner(max_workers=os.cpu_count() or 2))
-def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str = "reports",
+def pipeline(config_path: str, store: str = "pi2vec-store", reports_root: str | None = None,
              run_id: str | None = None, refresh: bool = False, extra_checkpoints: list[str] | None = None,
              dask_address: str | None = None, dask_workers: int | None = None) -> dict:
-    """Run everything for one config; only what changed since the last run is recomputed."""
+    """Run everything for one config; only what changed since the last run is recomputed.
+
+    Reports go to ``reports_root`` (default ``<store>/reports``), recorded absolute in the catalog."""
     config = load_config(config_path)
     store = str(ensure_store(Path(store).resolve()))
+    reports_root = str(Path(reports_root).resolve()) if reports_root else str(Path(store) / "reports")
     logger = get_run_logger()
-    with store_lock(store, on_wait=lambda holder: logger.warning(
+    with stop_on_interrupt(), store_lock(store, on_wait=lambda holder: logger.warning(
             "waiting for another pi2vec run on %s (%s) to finish", store, holder)):
         return _run_locked(config, config_path, store, reports_root, run_id, refresh, extra_checkpoints,
                            dask_address, dask_workers)
@@ -466,6 +500,10 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
                 directories[setting] = directory
         if not directories:
             raise next(iter(written.values()))
+    except KeyboardInterrupt:  # Ctrl-C: not the run's fault; what finished is cached
+        for sub_run in runs.values():
+            catalog.finish_run(sub_run, "interrupted", None, ledger.summary(), clock.seconds)
+        raise
     except BaseException:
         for sub_run in runs.values():
             catalog.finish_run(sub_run, "failed", None, ledger.summary(), clock.seconds)

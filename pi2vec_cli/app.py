@@ -134,7 +134,7 @@ def metaworld(
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "quickstart.toml"
 ConfigOption = typer.Option(None, "--config", "-c", help="pipeline config (default: configs/quickstart.toml)")
 StoreOption = typer.Option(None, "--store", help="store directory (default $PI2VEC_STORE or ./pi2vec-store)")
-ReportsOption = typer.Option(Path("reports"), "--reports", help="where reports/<run>/ are written")
+ReportsOption = typer.Option(None, "--reports", help="where <run>/ report folders are written (default: <store>/reports)")
 TimingsOption = typer.Option(False, "--timings", help="print the wall seconds of each phase of this run")
 
 
@@ -158,7 +158,12 @@ def checked_store(store: Path | None) -> Path:
         raise typer.BadParameter(str(error), param_hint="--store") from None
 
 
-def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra: list[str],
+def reports_root(store: Path, reports: Path | None) -> Path:
+    """Where reports go: ``--reports``, else ``<store>/reports``; absolute, so the catalog's path holds from any directory."""
+    return (reports or store / "reports").resolve()
+
+
+def run_and_print(config: Path, store: Path, reports: Path | None, refresh: bool, extra: list[str],
                   dask_address: str | None, dask_workers: int | None, timings: bool = False) -> dict:
     started = time.perf_counter()
     from deploy.server import prefect_api
@@ -171,12 +176,17 @@ def run_and_print(config: Path, store: Path, reports: Path, refresh: bool, extra
                 "(`pi2vec server` keeps one running, with the dashboard)")):
             phases["server"] = time.perf_counter() - CLI_LOADED - phases["imports"]
             flow_started = time.perf_counter()
-            result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports), refresh=refresh,
-                              extra_checkpoints=extra, dask_address=dask_address, dask_workers=dask_workers)
+            result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports_root(store, reports)),
+                              refresh=refresh, extra_checkpoints=extra, dask_address=dask_address,
+                              dask_workers=dask_workers)
             flow_seconds = time.perf_counter() - flow_started
     except (ValueError, FileNotFoundError, RuntimeError) as error:  # TemporaryServerError included
         typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        typer.secho("pi2vec: interrupted; the run is marked interrupted in the catalog, and every task that "
+                    "finished is cached (the next run resumes from there)", fg=typer.colors.YELLOW, err=True)
+        raise typer.Exit(130) from None
     phases.update(result["stage_seconds"])
     phases["flow run overhead"] = flow_seconds - sum(result["stage_seconds"].values())
     elapsed = time.perf_counter() - started
@@ -277,11 +287,17 @@ def add(
             declared = read_returns_csv(returns)  # checked whole before anything is recorded
         except (ValueError, FileNotFoundError) as error:
             raise typer.BadParameter(str(error), param_hint="--returns") from None
+    from pi2vec_core.checkpoint_files import checkpoint_file_problem
+
     catalog = Catalog(store)
     registered = []
     for checkpoint in [*checkpoints, *[c for c in declared if c not in {p.resolve() for p in checkpoints}]]:
         if not checkpoint.is_file():
             typer.secho(f"not added: {checkpoint} does not exist (check the path)", fg=typer.colors.RED, err=True)
+            continue
+        problem = checkpoint_file_problem(checkpoint)
+        if problem:  # refused before registration: later adds never retry it
+            typer.secho(f"not added: {problem}", fg=typer.colors.RED, err=True)
             continue
         catalog.register_checkpoint(str(checkpoint.resolve()))
         registered.append(str(checkpoint.resolve()))
@@ -304,6 +320,8 @@ def import_command(
     source: str = typer.Argument(..., help="dataset directory (or a Minari dataset id)"),
     name: str = typer.Option(..., "--name", help="the name configs use: [dataset] imported = \"NAME\""),
     store: Path = StoreOption,
+    replace: bool = typer.Option(False, "--replace", help="let NAME point at this data when it holds other data "
+                                 "(the runs on the old data are retired; the next run ranks on the new)"),
 ):
     """Validate and import an offline dataset into the store (streamed; the same bytes again: a cache hit)."""
     from storage.importers import import_dataset
@@ -318,7 +336,7 @@ def import_command(
 
     started = time.perf_counter()
     try:
-        result = import_dataset(store, kind, source, name, progress)
+        result = import_dataset(store, kind, source, name, progress, replace=replace)
     except (ValueError, FileNotFoundError) as error:
         typer.secho(f"pi2vec import: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(2) from None
@@ -329,6 +347,26 @@ def import_command(
                f"action {spec['action_dim']}-d, cameras: {cameras}, reward: {'yes' if spec['has_reward'] else 'no'} "
                f"({time.perf_counter() - started:.1f} s)\n  {result['path']}\n"
                f"use it with:  [dataset]\n              imported = \"{name}\"")
+    bounds = spec.get("action_bounds")
+    if bounds:
+        typer.echo(f"  action bounds checked on every policy: [{bounds[0]:g}, {bounds[1]:g}] "
+                   f"(from {result.get('action_bounds_from') or 'the source'})")
+    for camera, frames in sorted((result.get("frames") or {}).items()):
+        if frames.get("lossy"):
+            typer.secho(f"  note: camera {camera}: frames are lossy ({frames['encoding']}): they differ from what "
+                        "the camera saw", fg=typer.colors.YELLOW)
+    for feature, reason in sorted((result.get("skipped_features") or {}).items()):
+        typer.secho(f"  note: feature {feature} is {reason}", fg=typer.colors.YELLOW)
+    for temp in result.get("removed_temp") or []:
+        typer.echo(f"  removed {temp} (left by an import that was killed)")
+    replaced = result.get("replaced")
+    if replaced:
+        runs = replaced.get("runs") or []
+        used = ", ".join(f"{r['run_id']} ({r['setting']})" for r in runs) or "no completed run"
+        typer.secho(f"replaced: {name!r} pointed at {replaced.get('key')} ({replaced.get('kind')} "
+                    f"{replaced.get('source')}); runs on the old data: {used}. Those runs are marked superseded: "
+                    "`pi2vec rank`, `next` and `measure` no longer use their Ψ; the next `pi2vec run` or `add` "
+                    "ranks on the new data.", fg=typer.colors.YELLOW)
 
 
 def existing_catalog_or_exit(store: Path | None):
@@ -420,10 +458,10 @@ def next_evaluations(store: Path = StoreOption, budget: int = BudgetOption, rule
     print_recommendation(state.task, recommend_and_record(catalog, state, budget, rule, prior))
 
 
-@app.command()
+@app.command(context_settings={"ignore_unknown_options": True})  # `measure CKPT -5`: -5 is a return
 def measure(
     checkpoint: str = typer.Argument(..., help="checkpoint path, or a policy name of the latest run"),
-    returns: list[float] = typer.Argument(..., help="episode returns measured on the robot"),
+    returns: list[float] = typer.Argument(..., help="episode returns measured on the robot (negative ones too)"),
     store: Path = StoreOption, budget: int = BudgetOption, rule: str = RuleOption, prior: str = PriorOption,
     setting: str = SettingOption,
 ):
@@ -512,11 +550,12 @@ def status(store: Path = StoreOption):
         typer.echo(f"{store}: empty (no catalog yet); run `pi2vec run`")
         return
     catalog = existing_catalog_or_exit(store)
-    (policies, failed, measured), = catalog.query(
-        "select count(*), count(*) filter (where status = 'failed'), count(measured_return) from policies")
+    (policies, failed, measured), = catalog.query(  # a failed policy counts as failed only, measured or not
+        "select count(*), count(*) filter (where status = 'failed'), "
+        "count(measured_return) filter (where status is distinct from 'failed') from policies")
     (psi,), = catalog.query("select count(*) from psi")
     (runs, last), = catalog.query("select count(*), max(finished_at) from runs where status = 'completed'")
-    typer.echo(f"store {store}\n  policies: {policies} ({measured} measured, {policies - measured} unmeasured, "
+    typer.echo(f"store {store}\n  policies: {policies} ({measured} measured, {policies - measured - failed} unmeasured, "
                f"{failed} failed)\n  Ψ rows: {psi}\n  completed runs: {runs} (last {last})\n"
                f"  registered checkpoints: {len(catalog.checkpoints())}")
     from storage.import_names import imported_datasets
@@ -526,8 +565,98 @@ def status(store: Path = StoreOption):
                    f"{entry['rows']} rows, cameras {sorted(entry['spec']['cameras']) or 'none'} ({entry['source']})")
     for setting in catalog.settings():
         typer.echo(f"  setting {setting}: latest run {catalog.latest_run(setting)}")
+    shown = set()
     for name, error in catalog.query("select name, error from policies where status = 'failed'"):
         typer.echo(f"  failed: {name}: {error}")
+        shown.add(error)
+    for path, error in catalog.query("select path, error from checkpoints where error is not null order by path"):
+        if error not in shown:  # a file's own fault (its sidecar) while its bytes rank as another file
+            typer.echo(f"  failed file: {path}: {error}")
+
+
+def policies_named(catalog, target: str) -> tuple[dict[str, list[dict]], list[str]]:
+    """The policies ``target`` names (policy_id -> its rows, one per setting) and the registered checkpoint
+    paths it names. An existing file is named by its bytes (and its path); anything else by policy name or
+    by a registered path whose file is gone."""
+    from pi2vec_core.policies import policy_identity
+
+    path = Path(target)
+    resolved = str(path.resolve())
+    registered = catalog.checkpoints()
+    if path.is_file():
+        identity = policy_identity(path)
+        rows = [r for r in catalog.policies() if r["policy_id"] == identity or r["reference"] in (target, resolved)]
+    else:
+        rows = [r for r in catalog.policies() if r["name"] == target or r["reference"] in (target, resolved)]
+    by_id: dict[str, list[dict]] = {}
+    for row in rows:
+        by_id.setdefault(row["policy_id"], []).append(row)
+    return by_id, [p for p in registered if p == resolved]
+
+
+def registered_copies(catalog, policy_id: str) -> list[str]:
+    """Registered checkpoint paths whose bytes are the policy (copies included: each would register it again)."""
+    from pi2vec_core.policies import policy_identity
+
+    out = []
+    for path in catalog.checkpoints():
+        if Path(path).is_file() and policy_identity(path) == policy_id:
+            out.append(path)
+    return out
+
+
+@app.command()
+def remove(
+    target: str = typer.Argument(..., metavar="CHECKPOINT|NAME", help="checkpoint path, or a policy name"),
+    store: Path = StoreOption,
+):
+    """Forget a policy: its catalog rows in every setting, its episodes and declared returns, its Ψ and
+    baseline rows, and its registered checkpoint files, so later runs and adds leave it out.
+
+    Kept: the checkpoint file itself, the cached actions and ψ (adding it again reuses them), and the
+    record of past runs (their predictions, recommendations and reports)."""
+    from storage.files import store_lock
+
+    store = store or default_store()
+    catalog = existing_catalog_or_exit(store)
+    with store_lock(store, on_wait=lambda holder: typer.echo(
+            f"waiting for the pi2vec run on {store} ({holder}) to finish", err=True)):
+        by_id, paths = policies_named(catalog, target)
+        if len(by_id) > 1:
+            typer.secho(f"{target!r} names {len(by_id)} policies; remove one by its checkpoint path:",
+                        fg=typer.colors.RED, err=True)
+            for rows in by_id.values():
+                typer.echo(f"  {rows[0]['name']} ({rows[0]['policy_id'][:12]}): {rows[0]['reference']} "
+                           f"[{', '.join(sorted(r['task'] for r in rows))}]", err=True)
+            raise typer.Exit(2)
+        if not by_id and not paths:
+            names = sorted({r["name"] for r in catalog.policies()})
+            typer.secho(f"no policy or registered checkpoint is {target!r} in {store} (policies: "
+                        f"{', '.join(names[:12]) or 'none'}{' ...' if len(names) > 12 else ''})",
+                        fg=typer.colors.RED, err=True)
+            raise typer.Exit(1)
+        if not by_id:  # registered, never recorded as a policy (a run never reached it)
+            catalog.forget_policy("", paths)
+            typer.echo(f"unregistered {paths[0]} (no policy rows)")
+            return
+        (policy_id, rows), = by_id.items()
+        registered = set(catalog.checkpoints())
+        paths = list(dict.fromkeys([*paths, *(r["reference"] for r in rows if r["reference"] in registered),
+                                    *registered_copies(catalog, policy_id)]))
+        deleted = catalog.forget_policy(policy_id, paths)
+    settings = ", ".join(sorted(r["task"] for r in rows))
+    typer.echo(f"removed policy {rows[0]['name']} ({policy_id[:12]}) from {store}, settings: {settings}\n"
+               f"  deleted: {deleted['policies']} policy row(s), {deleted['episodes']} episode return(s), "
+               f"{deleted['declared_returns']} declared-returns row(s), {deleted['psi']} Ψ row(s), "
+               f"{deleted['baselines']} baseline row(s), {deleted['checkpoints']} registered checkpoint(s)"
+               + "".join(f"\n    {p}" for p in paths) +
+               "\n  kept: the checkpoint file, its cached actions and ψ (adding it again reuses them), "
+               "past runs' predictions, recommendations and reports")
+    if any(r["kind"] != "checkpoint" for r in rows):
+        typer.secho("note: it is a member of the built-in zoo: the next run with that zoo registers it again "
+                    "(turn the zoo off with [zoo] enabled = false)", fg=typer.colors.YELLOW)
+    else:
+        typer.echo("  a config that lists it under checkpoints = [...] registers it again: take it out there too")
 
 
 @app.command()
@@ -567,7 +696,8 @@ def serve(
                     fg=typer.colors.RED, err=True)
         raise typer.Exit(2)
     try:
-        serve_pipeline(str(checked_config(config)), str(store or default_store()), str(reports), interval, cron, poll)
+        store = store or default_store()
+        serve_pipeline(str(checked_config(config)), str(store), str(reports_root(store, reports)), interval, cron, poll)
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None
 

@@ -190,6 +190,14 @@ def _static_batch_of(program) -> int | None:
     return None
 
 
+def _dict_input_order(program) -> list[str] | None:
+    """The keys of a program whose one argument is a dict, in the order it was exported with."""
+    arguments = program.call_spec.in_spec.children_specs[0]  # (args, kwargs) -> args
+    if len(arguments.children_specs) == 1 and arguments.children_specs[0].type is dict:
+        return list(arguments.children_specs[0].context)
+    return None
+
+
 def _open_checkpoint(path: Path, data: bytes):
     """(callable, static batch) of a ``.pt2`` program or a TorchScript file."""
     if path.suffix == ".pt2":
@@ -208,6 +216,9 @@ def _open_checkpoint(path: Path, data: bytes):
                 module = program.module(check_guards=False)  # guards would be Python compiled from the archive
         except Exception as error:
             raise PolicyLoadError(unreadable.format(type(error).__name__)) from None
+        order = _dict_input_order(program)
+        if order is not None:  # the pre-hook of check_guards=False matches dict inputs by position
+            return (lambda inputs: module({name: inputs[name] for name in order})), _static_batch_of(program)
         return module, _static_batch_of(program)
     try:
         return torch.jit.load(io.BytesIO(data), map_location="cpu").eval(), None

@@ -3,6 +3,9 @@
 Rows follow the dataset layout of ``pi2vec_core.domains`` (T + 1 rows per episode, the last one
 ``is_last``): transitions are the rows that are not last, and s' is the next row. A transition
 into a terminal row (``is_terminal``) does not bootstrap; one into a truncated last row does.
+A last row flagged ``final_step`` holds a recorded final step (a_T, r_T, no s'): the transition
+into it bootstraps (s_T took an action, so it is not terminal); FQE adds the final step itself
+with its reward and no bootstrap; ψ skips it (its cumulant needs s').
 """
 
 from __future__ import annotations
@@ -27,11 +30,22 @@ def transition_rows(is_last: np.ndarray) -> np.ndarray:
     return rows
 
 
-def continues(is_terminal: np.ndarray | None, rows: np.ndarray) -> np.ndarray:
-    """1 where the transition from row t bootstraps from row t + 1, 0 where t + 1 is terminal."""
+def continues(is_terminal: np.ndarray | None, rows: np.ndarray, final_step: np.ndarray | None = None) -> np.ndarray:
+    """1 where the transition from row t bootstraps from row t + 1, 0 where t + 1 is terminal
+    (a final-step row is never terminal itself: its ``is_terminal`` is about the final step)."""
     if is_terminal is None:
         return np.ones(len(rows), np.float32)
-    return (~np.asarray(is_terminal, bool)[rows + 1]).astype(np.float32)
+    terminal = np.asarray(is_terminal, bool)[rows + 1]
+    if final_step is not None:
+        terminal &= ~np.asarray(final_step, bool)[rows + 1]
+    return (~terminal).astype(np.float32)
+
+
+def final_step_rows(is_last: np.ndarray, final_step: np.ndarray | None) -> np.ndarray:
+    """Last rows whose action and reward are a recorded final step (no next state)."""
+    if final_step is None:
+        return np.zeros(0, np.int64)
+    return np.flatnonzero(np.asarray(final_step, bool) & np.asarray(is_last, bool))
 
 
 def policy_psi(
@@ -43,6 +57,7 @@ def policy_psi(
     config: SFConfig,
     canonical_rows: np.ndarray,
     is_terminal: np.ndarray | None = None,
+    final_step: np.ndarray | None = None,
 ) -> tuple[TrainingResult, np.ndarray]:
     """Train ψ_π on the dataset and aggregate Ψ_π over D_can.
 
@@ -55,6 +70,7 @@ def policy_psi(
       config: trainer settings.
       canonical_rows: D_can row indices.
       is_terminal: [R] terminal flags (None: every episode is truncated).
+      final_step: [R] recorded final steps (None: none); ψ skips them, their cumulant needs s'.
 
     Returns:
       (training result, Ψ [N]).
@@ -63,7 +79,7 @@ def policy_psi(
     transitions = Transitions(
         inputs_t=phi[t], actions_t=dataset_actions[t],
         cumulants_t=transition_features(phi[t], phi[t + 1], variant),
-        inputs_tp1=phi[t + 1], continues_t=continues(is_terminal, t),
+        inputs_tp1=phi[t + 1], continues_t=continues(is_terminal, t, final_step),
     )
     result = train_successor_features(transitions, policy_actions[t + 1], config)
     psi_can = result.model.predict(phi[canonical_rows], policy_actions[canonical_rows])
@@ -79,11 +95,18 @@ def policy_fqe_value(
     config: SFConfig,
     canonical_rows: np.ndarray,
     is_terminal: np.ndarray | None = None,
+    final_step: np.ndarray | None = None,
 ) -> float:
-    """Scalar FQE estimate of the policy's discounted value, averaged over D_can."""
+    """Scalar FQE estimate of the policy's discounted value, averaged over D_can.
+
+    A recorded final step (``final_step``) is one more transition, Q(s_T, a_T) = r_T: its reward
+    counts and nothing is bootstrapped past it (its s' slot holds s_T, multiplied by a zero discount)."""
     t = transition_rows(is_last)
-    result = train_fqe(inputs[t], dataset_actions[t], rewards[t], inputs[t + 1], continues(is_terminal, t),
-                       policy_actions[t + 1], config)
+    f = final_step_rows(is_last, final_step)
+    rows, next_rows = np.concatenate([t, f]), np.concatenate([t + 1, f])
+    discounts = np.concatenate([continues(is_terminal, t, final_step), np.zeros(len(f), np.float32)])
+    result = train_fqe(inputs[rows], dataset_actions[rows], rewards[rows], inputs[next_rows], discounts,
+                       policy_actions[next_rows], config)
     return float(fqe_values(result, inputs[canonical_rows], policy_actions[canonical_rows]))
 
 

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pi2vec_core.stopping import raise_if_stop_requested
 from pi2vec_core.validation import check_finite, check_rank
 
 HEADS = ("categorical", "mean")
@@ -423,6 +424,7 @@ def _train(transitions, next_policy_actions, config, num_policies, num_features)
     window: list[torch.Tensor] = []
     best, stale, stopped_early, step = math.inf, 0, False, 0
     while step < config.max_steps:
+        raise_if_stop_requested()  # Ctrl-C ends training within a step, not after the whole budget
         index = torch.randint(size, (config.batch_size,), generator=generator, device=device)
         discount = discounts[index]
         with torch.no_grad():

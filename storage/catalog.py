@@ -48,6 +48,7 @@ alter table runs add column if not exists task varchar;       -- the setting the
 alter table runs add column if not exists stage_seconds json; -- stage -> wall seconds
 alter table runs add column if not exists ranking_inputs json; -- what `pi2vec rank/next/measure` re-rank from
 alter table policies add column if not exists episodes integer; -- episodes behind measured_return (null: a mean only)
+alter table checkpoints add column if not exists error varchar;  -- this file's own fault (its sidecar), from the last run
 create table if not exists episodes (     -- one row per measured episode return
     policy_id varchar, task varchar, source varchar,   -- rollout (the pipeline's ground truth) | measured | declared
     episode_return double, recorded_at timestamp
@@ -281,10 +282,36 @@ class Catalog:
     def register_checkpoint(self, path: str) -> None:
         with self.transaction() as con:
             con.execute("delete from checkpoints where path = ?", [path])
-            con.execute("insert into checkpoints values (?, ?)", [path, now()])
+            con.execute("insert into checkpoints (path, added_at) values (?, ?)", [path, now()])
 
     def checkpoints(self) -> list[str]:
         return [row[0] for row in self.query("select path from checkpoints order by added_at, path")]
+
+    def record_checkpoint_errors(self, errors: dict[str, str | None]) -> None:
+        """Registered path -> the fault of that file in the last run (None: it was fine). A copy of good
+        bytes with a bad sidecar fails as a file; the policy (the bytes) stays ok."""
+        with self.transaction() as con:
+            con.executemany("update checkpoints set error = ? where path = ?",
+                            [(error, path) for path, error in errors.items()])
+
+    def forget_policy(self, policy_id: str, paths: Sequence[str]) -> dict[str, int]:
+        """Delete a policy from the catalog in one transaction: its rows in every setting, its episodes and
+        declared returns, its Ψ and baselines, and the registered ``paths``. Past runs' predictions,
+        intervals and recommendations stay (they are the record of those runs).
+
+        Returns table -> rows deleted."""
+        deleted = {}
+        with self.transaction() as con:
+            for table in ("policies", "episodes", "declared_returns", "psi", "baselines"):
+                (count,), = con.execute(f"select count(*) from {table} where policy_id = ?", [policy_id]).fetchall()
+                con.execute(f"delete from {table} where policy_id = ?", [policy_id])
+                deleted[table] = count
+            deleted["checkpoints"] = 0
+            for path in dict.fromkeys(paths):
+                (count,), = con.execute("select count(*) from checkpoints where path = ?", [path]).fetchall()
+                con.execute("delete from checkpoints where path = ?", [path])
+                deleted["checkpoints"] += count
+        return deleted
 
     # -- representations --------------------------------------------------------------------
 
@@ -412,6 +439,21 @@ class Catalog:
         rows = self.query(f"select run_id from runs where {where} order by finished_at desc, run_id limit 1",
                           [setting] if setting is not None else [])
         return rows[0][0] if rows else None
+
+    def runs_on_dataset(self, dataset_key: str) -> list[dict]:
+        """Completed runs whose ranking inputs are Ψ of dataset ``dataset_key`` (any D_can), oldest first."""
+        rows = self.query("select run_id, task, finished_at from runs where status = 'completed' "
+                          "and ranking_inputs->>'$.catalog_key' like ? order by finished_at, run_id",
+                          [f"{dataset_key}-%"])
+        return [{"run_id": r, "setting": t, "finished_at": str(f)} for r, t, f in rows]
+
+    def supersede_runs(self, run_ids: Sequence[str]) -> None:
+        """Mark completed runs 'superseded' (their dataset name now holds other data): `rank`, `next`
+        and `measure` no longer re-rank from them; `report --run` still shows them."""
+        if run_ids:
+            with self.transaction() as con:
+                con.executemany("update runs set status = 'superseded' where run_id = ? and status = 'completed'",
+                                [[r] for r in run_ids])
 
     def settings(self) -> list[str]:
         """Settings with a completed run, newest first."""

@@ -13,6 +13,12 @@ def write_import_entry(store: str | Path, entry: dict) -> None:
     write_json(Path(store) / "imports" / f"{entry['name']}.json", entry)
 
 
+def read_import_entry(store: str | Path, name: str) -> dict | None:
+    """The entry of ``name``, or None when the name is free."""
+    entry_file = Path(store) / "imports" / f"{name}.json"
+    return json.loads(entry_file.read_text()) if entry_file.is_file() else None
+
+
 def imported_dataset_path(store: str | Path, name: str) -> Path:
     """The directory of the dataset imported as ``name`` (raises FileNotFoundError with the fix)."""
     entry_file = Path(store) / "imports" / f"{name}.json"

@@ -13,13 +13,19 @@ Every chunk is checked (``pi2vec_core.domains.imported.ChunkValidator``) before 
 directory is written under a temporary name and renamed when complete, so a failed import leaves
 the store as it was. The dataset key is a hash of the source's bytes and the importer: importing
 the same bytes again is a cache hit (re-verified, not re-read). ``imports/<name>.json`` maps a
-user's name to the key; configs refer to the name (``[dataset] imported = "<name>"``).
+user's name to the key; configs refer to the name (``[dataset] imported = "<name>"``); other data
+under a taken name needs ``replace=True``. The manifest records how the source stored its frames
+(lossy or not), the features left out (depth maps) and where the action bounds came from.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
+import os
 import re
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -33,15 +39,23 @@ from pi2vec_core.domains.imported import DatasetImportError, ImportedDomain
 from storage.datasets import (FORMAT_VERSION, MANIFEST, DatasetIntegrityError, decode_frames, frame_column,
                               read_manifest, verify_dataset)
 from storage.files import atomic_directory, sha256_file, sha256_json, write_json
-from storage.import_names import write_import_entry
+from storage.import_names import read_import_entry, write_import_entry
 
 IMPORTERS = ("minari", "lerobot", "parquet")
 CHUNK_ROWS = 256  # rows held in memory at once, per camera
-IMPORTER_VERSION = 1  # part of the key: a changed reader re-imports
+IMPORTER_VERSION = 2  # part of the key: a changed reader re-imports (2: LeRobot final steps, bounds, frames)
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+ACTION_BOUNDS_MARGIN = 0.25  # bounds from the data: [min, max] widened by this fraction of max - min
+OWNER_LOCK = ".import-owner.lock"  # flocked by the import filling a temp directory, for as long as it runs
+STALE_UNLOCKED_SECONDS = 3600.0  # a temp directory without an owner lock older than this is stale
+LOSSLESS_CODECS = {"ffv1", "png", "rawvideo", "huffyuv", "utvideo", "qtrle"}
 
 STEPS_COLUMNS = [("episode", pa.int32()), ("step", pa.int32()), ("reward", pa.float32()), ("is_first", pa.bool_()),
-                 ("is_last", pa.bool_()), ("is_terminal", pa.bool_())]
+                 ("is_last", pa.bool_()), ("is_terminal", pa.bool_()), ("final_step", pa.bool_())]
+
+
+class DatasetNameTakenError(DatasetImportError):
+    """The name already points at other data, and the import did not ask to replace it."""
 
 
 def images_schema(height: int, width: int) -> pa.Schema:
@@ -74,6 +88,7 @@ class _StepsWriter:
                                            compression="zstd", compression_level=1)
                        for c, hw in spec.cameras.items()}
         self.step_in_episode: dict[int, int] = {}
+        self.action_low, self.action_high = np.inf, -np.inf  # over the rows whose action was taken
 
     def write(self, chunk: EpisodeChunk) -> None:
         n = len(chunk)
@@ -87,7 +102,12 @@ class _StepsWriter:
             pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(chunk.actions, np.float32).ravel()), self.spec.action_dim),
             pa.array(np.asarray(chunk.rewards, np.float32)), pa.array(step == 0),
             pa.array(np.asarray(chunk.is_last, bool)), pa.array(np.asarray(chunk.is_terminal, bool)),
+            pa.array(chunk.final_steps()),
         ], schema=steps_schema(self.spec)))
+        taken = np.asarray(chunk.actions)[~np.asarray(chunk.is_last, bool) | chunk.final_steps()]
+        if len(taken):
+            self.action_low = min(self.action_low, float(taken.min()))
+            self.action_high = max(self.action_high, float(taken.max()))
         for camera, writer in self.images.items():
             frames = np.ascontiguousarray(chunk.frames[camera], np.uint8)
             rgb = pa.FixedSizeBinaryArray.from_buffers(writer.schema.field("rgb").type, n,
@@ -100,11 +120,81 @@ class _StepsWriter:
             writer.close()
 
 
-def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
-                   progress: Progress | None = None) -> dict:
-    """Validate and import ``source`` as ``name``; return key, path, rows, episodes, spec and ``cached``.
+def action_bounds_from_data(low: float, high: float) -> tuple[float, float]:
+    """[low, high] of the dataset's actions widened by ACTION_BOUNDS_MARGIN of the range (at least 1e-3)."""
+    margin = max(ACTION_BOUNDS_MARGIN * (high - low), 1e-3)
+    return (round(low - margin, 6), round(high + margin, 6))
 
-    Raises DatasetImportError (bad data: the store is unchanged) or FileNotFoundError.
+
+@contextlib.contextmanager
+def _owned(temp: Path) -> Iterator[None]:
+    """Hold an flock on ``temp/OWNER_LOCK`` while the import fills ``temp`` (the kernel drops it when the
+    process dies, kill -9 included). The lock file is flocked before it gets its name, so a cleaner
+    never sees it unlocked while its owner lives; it is removed before ``temp`` is renamed into place."""
+    pending = temp / f"{OWNER_LOCK}.new"
+    with open(pending, "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        handle.write(f"pid {os.getpid()}\n")
+        handle.flush()
+        os.rename(pending, temp / OWNER_LOCK)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                (temp / OWNER_LOCK).unlink()
+
+
+def _owner_alive(lock: Path) -> bool:
+    try:
+        handle = open(lock, "a")
+    except OSError:
+        return True  # cannot tell: keep it
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        return False
+
+
+def remove_stale_import_dirs(store: str | Path) -> list[Path]:
+    """Remove ``datasets/.imported-*.tmp`` directories left by a killed import: those whose owner lock
+    nobody holds, and those without one (an older pi2vec's) untouched for STALE_UNLOCKED_SECONDS.
+    A running import holds its lock, so concurrent imports never remove each other's directory."""
+    removed = []
+    for temp in sorted((Path(store) / "datasets").glob(".imported-*.tmp")):
+        if not temp.is_dir():
+            continue
+        lock = temp / OWNER_LOCK
+        if lock.is_file():
+            if _owner_alive(lock):
+                continue
+        elif time.time() - temp.stat().st_mtime < STALE_UNLOCKED_SECONDS:
+            continue
+        shutil.rmtree(temp, ignore_errors=True)
+        removed.append(temp)
+    return removed
+
+
+def _runs_on_dataset(store: str | Path, key: str) -> list[dict]:
+    """Completed runs whose ranking read Ψ computed on dataset ``key`` (none when the store has no catalog)."""
+    if not (Path(store) / "pi2vec.duckdb").is_file():
+        return []
+    from storage.catalog import Catalog
+
+    return Catalog(store).runs_on_dataset(key)
+
+
+def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
+                   progress: Progress | None = None, replace: bool = False) -> dict:
+    """Validate and import ``source`` as ``name``; return key, path, rows, episodes, spec, ``cached``,
+    ``frames`` (camera -> encoding, lossy), ``skipped_features``, ``action_bounds_from``, ``removed_temp``
+    (stale temp directories removed) and ``replaced`` (the entry ``name`` pointed at before, with the
+    runs that used it, or None).
+
+    Raises DatasetImportError (bad data: the store is unchanged), DatasetNameTakenError (``name`` holds
+    other data and ``replace`` is False) or FileNotFoundError.
     """
     if kind not in IMPORTERS:
         raise DatasetImportError(f"unknown importer {kind!r}: choose one of {list(IMPORTERS)}")
@@ -113,7 +203,19 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
     path = Path(source) if kind != "minari" else minari_path(source)
     if not path.exists():
         raise FileNotFoundError(f"{kind} dataset {str(source)!r} does not exist: check the path")
-    key = f"imported-{sha256_json([kind, IMPORTER_VERSION, source_digest(path)])[:16]}"
+    removed_temp = remove_stale_import_dirs(store)
+    digest = source_digest(path)
+    key = f"imported-{sha256_json([kind, IMPORTER_VERSION, digest])[:16]}"
+    previous = read_import_entry(store, name)
+    if previous is not None and previous.get("key") != key and not replace:
+        older = previous.get("importer_version", 1) < IMPORTER_VERSION and previous.get("source") == str(path.resolve())
+        what = (f"the data an older importer (version {previous.get('importer_version', 1)}) read from this source; "
+                f"version {IMPORTER_VERSION} reads it differently (docs/DATA.md)" if older else
+                f"other data ({previous.get('kind')} {previous.get('source')})")
+        raise DatasetNameTakenError(
+            f"dataset name {name!r} already holds {what}, as {previous.get('key')}; this import would be {key}: "
+            f"import under another --name, or pass --replace to point {name!r} at the new data "
+            "(the runs on the old data are then marked superseded)")
     final = Path(store) / "datasets" / key
     cached = (final / MANIFEST).is_file()
     if cached:
@@ -125,7 +227,7 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
     if not cached:
         domain = READERS[kind](path)
         started, rows = time.perf_counter(), 0
-        with atomic_directory(final) as temp:
+        with atomic_directory(final) as temp, _owned(temp):
             writer = _StepsWriter(temp, domain.spec)
             try:
                 for chunk in domain.episodes():
@@ -135,19 +237,36 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
                         progress(rows, time.perf_counter() - started)
             finally:
                 writer.close()
+            spec, bounds_from = domain.spec.to_dict(), "the source's action space"
+            if domain.spec.action_bounds is None:
+                spec["action_bounds"] = list(action_bounds_from_data(writer.action_low, writer.action_high))
+                bounds_from = (f"the data: actions lie in [{writer.action_low:.4g}, {writer.action_high:.4g}], "
+                               f"widened by {ACTION_BOUNDS_MARGIN:.0%} of that range")
             files = sorted(temp.rglob("*.parquet"))
             write_json(temp / MANIFEST, {
                 "format_version": FORMAT_VERSION, "key": key, "rows": rows,
                 "episodes": int(pq.read_table(temp / "steps.parquet", columns=["is_last"]).column(0).to_numpy().sum()),
-                "spec": domain.spec.to_dict(),
+                "spec": spec, "action_bounds_from": bounds_from,
+                "frames": domain.frame_encodings, "skipped_features": domain.skipped_features,
                 "source": {"kind": kind, "path": str(path.resolve()), "importer_version": IMPORTER_VERSION},
                 "files": {str(p.relative_to(temp)): {"sha256": sha256_file(p), "bytes": p.stat().st_size} for p in files},
             })
     manifest = read_manifest(final)
+    replaced = None
+    if previous is not None and previous.get("key") != key:
+        from storage.catalog import Catalog
+
+        runs = _runs_on_dataset(store, previous["key"])
+        if runs:  # before the name moves: a kill in between leaves no run serving the old Ψ
+            Catalog(store).supersede_runs([r["run_id"] for r in runs])
+        replaced = {**previous, "runs": runs}
     entry = {"name": name, "key": key, "kind": kind, "source": str(path.resolve()), "rows": manifest["rows"],
-             "episodes": manifest["episodes"], "spec": manifest["spec"]}
+             "episodes": manifest["episodes"], "spec": manifest["spec"], "frames": manifest.get("frames", {}),
+             "skipped_features": manifest.get("skipped_features", {}), "source_sha256": digest,
+             "importer_version": IMPORTER_VERSION}
     write_import_entry(store, entry)
-    return {**entry, "path": str(final), "cached": cached}
+    return {**entry, "path": str(final), "cached": cached, "action_bounds_from": manifest.get("action_bounds_from"),
+            "removed_temp": [str(p) for p in removed_temp], "replaced": replaced}
 
 
 def _chunks(episode: int, states, actions, rewards, terminal_last: bool, frames: dict) -> Iterator[EpisodeChunk]:
@@ -218,6 +337,9 @@ def read_minari(path: Path) -> ImportedDomain:
     cameras = {_camera_name(k): tuple(dataset.observation_space[k].shape[:2]) for k in camera_keys}
     spec = DatasetSpec(state_dim, int(action_space.shape[0]), cameras,
                        bounds if all(np.isfinite(bounds)) else None, True)
+    jpeg = bool(getattr(dataset.storage, "jpeg_encoding", False))  # minari >= 0.5.3 defaults to JPEG
+    encodings = {camera: {"encoding": "JPEG (minari jpeg_encoding)" if jpeg else "raw uint8", "lossy": jpeg}
+                 for camera in cameras}
 
     def chunks() -> Iterator[EpisodeChunk]:
         for index, episode in enumerate(dataset.iterate_episodes()):
@@ -233,7 +355,7 @@ def read_minari(path: Path) -> ImportedDomain:
             terminal = bool(np.asarray(episode.terminations)[-1]) if len(episode.terminations) else False
             yield from _chunks(index, states, actions, rewards, terminal, frames)
 
-    return ImportedDomain(source, spec, chunks())
+    return ImportedDomain(source, spec, chunks(), frame_encodings=encodings)
 
 
 # --- LeRobot v3 ---------------------------------------------------------------------------------
@@ -257,10 +379,87 @@ def _video_frames(path: Path, key: str) -> Iterator[tuple[float, np.ndarray]]:
     try:
         with av.open(str(path)) as container:
             for frame in container.decode(video=0):
+                if frame.format.name.startswith("gray"):
+                    raise DatasetImportError(f"video {path} of camera {key!r} holds {frame.format.name} frames "
+                                             "(a depth map?), not colour: flag it is_depth_map in meta/info.json")
                 yield float(frame.time), frame.to_ndarray(format="rgb24")
     except av.error.FFmpegError as error:
         raise DatasetImportError(f"video {path} of camera {key!r} cannot be decoded ({error}): "
                                  "the file is truncated or not an MP4") from None
+
+
+def _video_stream_format(path: Path) -> tuple[str, str] | None:
+    """(codec, pixel format) of an MP4's first video stream, or None if it cannot be opened."""
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            return stream.codec.canonical_name, str(stream.codec_context.pix_fmt or "")
+    except (av.error.FFmpegError, IndexError):
+        return None
+
+
+def _lerobot_depth_reason(feature: dict) -> str | None:
+    """Why a video feature is not an RGB camera (lerobot's depth flag, a grey pixel format, 1 channel), or None."""
+    info = feature.get("info") or {}
+    video_info = feature.get("video_info") if isinstance(feature.get("video_info"), dict) else {}
+    if info.get("is_depth_map") or info.get("video.is_depth_map") or video_info.get("video.is_depth_map"):
+        return "a depth map (is_depth_map in meta/info.json)"
+    pix_fmt = str(info.get("video.pix_fmt") or video_info.get("video.pix_fmt") or "")
+    if pix_fmt.startswith("gray"):
+        return f"a single-channel {pix_fmt} video (a depth map?)"
+    dims = dict(zip(feature.get("names") or ["height", "width", "channels"], feature.get("shape", [])))
+    channels = dims.get("channels", dims.get("channel", 3))
+    if int(channels) != 3:
+        return f"a {channels}-channel video"
+    return None
+
+
+def _read_parquet(file: Path, source: str, columns=None) -> pa.Table:
+    try:
+        return pq.read_table(file, columns=columns)
+    except (pa.ArrowException, OSError) as error:
+        raise DatasetImportError(f"{source}: {file} is not a readable Parquet file ({type(error).__name__}: "
+                                 f"{error}): truncated, empty or not Parquet") from None
+
+
+def _numeric_column(table: pa.Table, column: str, file: Path, source: str, integer: bool = False) -> np.ndarray:
+    """A numeric column (scalars or 1-element lists) as numpy; a message naming file and column otherwise."""
+    kind = table.schema.field(column).type
+    values = table.column(column).combine_chunks()
+    if pa.types.is_list(kind) or pa.types.is_fixed_size_list(kind):
+        kind, values = kind.value_type, values.flatten()
+    wanted = pa.types.is_integer(kind) if integer else (pa.types.is_integer(kind) or pa.types.is_floating(kind)
+                                                        or pa.types.is_boolean(kind))
+    if not wanted or len(values) != table.num_rows:
+        raise DatasetImportError(f"{source}: {file}: column {column!r} is {table.schema.field(column).type}; "
+                                 f"expected {'an integer' if integer else 'a number'} per row")
+    return values.to_numpy(zero_copy_only=False)
+
+
+def _vector_column(table: pa.Table, column: str, file: Path, source: str, width: int) -> np.ndarray:
+    kind = table.schema.field(column).type
+    if not ((pa.types.is_list(kind) or pa.types.is_fixed_size_list(kind) or pa.types.is_large_list(kind))
+            and (pa.types.is_floating(kind.value_type) or pa.types.is_integer(kind.value_type))):
+        raise DatasetImportError(f"{source}: {file}: column {column!r} is {kind}; expected a list of numbers per row")
+    values = table.column(column).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+    if values.size != table.num_rows * width:
+        raise DatasetImportError(f"{source}: {file}: column {column!r} holds {values.size} numbers for "
+                                 f"{table.num_rows} rows; meta/info.json says {width} per row")
+    return np.asarray(values, np.float32).reshape(table.num_rows, width)
+
+
+def _lerobot_terminal_column(features: dict) -> tuple[list[str], Callable[[dict], bool]]:
+    """Columns that say whether an episode's last frame ended it in a terminal state, and how to read them
+    (``next.terminated``; else ``next.done`` and not ``next.truncated``; else ``next.done``; else never)."""
+    if "next.terminated" in features:
+        return ["next.terminated"], lambda last: bool(last["next.terminated"])
+    if "next.done" in features and "next.truncated" in features:
+        return ["next.done", "next.truncated"], lambda last: bool(last["next.done"]) and not bool(last["next.truncated"])
+    if "next.done" in features:
+        return ["next.done"], lambda last: bool(last["next.done"])
+    return [], lambda last: False
 
 
 def read_lerobot(path: Path) -> ImportedDomain:
@@ -271,11 +470,16 @@ def read_lerobot(path: Path) -> ImportedDomain:
         if required not in features:
             raise DatasetImportError(f"{source}: meta/info.json features have no {required!r} "
                                      f"(features: {sorted(features)})")
-    video_keys = [k for k, v in features.items() if v.get("dtype") == "video"]
     image_keys = [k for k, v in features.items() if v.get("dtype") == "image"]
     if image_keys:
         raise DatasetImportError(f"{source}: features {image_keys} are stored as images in Parquet; "
                                  "only videos (dtype 'video') are read: re-encode them as videos")
+    skipped = {}
+    for key, feature in features.items():
+        if feature.get("dtype") == "video" and _lerobot_depth_reason(feature):
+            skipped[key] = (f"{_lerobot_depth_reason(feature)}: not imported, pi2vec's image encoders take RGB "
+                            "(the other cameras are)")
+    video_keys = [k for k, v in features.items() if v.get("dtype") == "video" and k not in skipped]
     cameras = {}
     for key in video_keys:
         shape = features[key]["shape"]
@@ -283,16 +487,39 @@ def read_lerobot(path: Path) -> ImportedDomain:
         dims = dict(zip(names, shape))
         cameras[_camera_name(key)] = (int(dims.get("height", shape[0])), int(dims.get("width", shape[1])))
     has_reward = "next.reward" in features
-    spec = DatasetSpec(int(features[STATE_INPUT]["shape"][0]), int(features["action"]["shape"][0]), cameras,
-                       None, has_reward)
+    state_dim, action_dim = int(features[STATE_INPUT]["shape"][0]), int(features["action"]["shape"][0])
+    spec = DatasetSpec(state_dim, action_dim, cameras, None, has_reward)
     episode_files = sorted((path / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not episode_files:
         raise DatasetImportError(f"{source} has no meta/episodes/chunk-*/file-*.parquet")
-    episodes = pa.concat_tables([pq.read_table(f) for f in episode_files]).to_pylist()
+    tables = [_read_parquet(f, source) for f in episode_files]
+    try:
+        episodes = pa.concat_tables(tables, promote_options="permissive").to_pylist()
+    except pa.ArrowException as error:
+        raise DatasetImportError(f"{source}: the files of meta/episodes have incompatible columns ({error})") from None
+    for needed in ("episode_index", "length", "data/chunk_index", "data/file_index",
+                   *(f"videos/{k}/{c}" for k in video_keys
+                     for c in ("chunk_index", "file_index", "from_timestamp", "to_timestamp"))):
+        if episodes and needed not in episodes[0]:
+            raise DatasetImportError(f"{source}: meta/episodes ({episode_files[0]}...) has no column {needed!r}")
     episodes.sort(key=lambda e: e["episode_index"])
     data_template = info.get("data_path", "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet")
     video_template = info.get("video_path", "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4")
-    columns = [STATE_INPUT, "action", "episode_index"] + (["next.reward"] if has_reward else [])
+    terminal_columns, is_terminal = _lerobot_terminal_column(features)
+    columns = [STATE_INPUT, "action", "episode_index", *(["next.reward"] if has_reward else []), *terminal_columns]
+
+    def video_file(episode, key) -> Path:
+        return path / video_template.format(video_key=key, chunk_index=episode[f"videos/{key}/chunk_index"],
+                                            file_index=episode[f"videos/{key}/file_index"])
+
+    encodings = {}
+    for key in video_keys:
+        probed = _video_stream_format(video_file(episodes[0], key)) if episodes else None
+        codec, pix_fmt = probed or (str((features[key].get("info") or {}).get("video.codec", "unknown")),
+                                    str((features[key].get("info") or {}).get("video.pix_fmt", "")))
+        lossy = codec not in LOSSLESS_CODECS or pix_fmt.startswith(("yuv420", "yuv422", "yuv411", "nv12"))
+        encodings[_camera_name(key)] = {"encoding": f"{codec} video, {pix_fmt or 'unknown pixel format'}",
+                                        "lossy": lossy}
 
     def data_file(episode):
         file = path / data_template.format(chunk_index=episode["data/chunk_index"],
@@ -301,43 +528,53 @@ def read_lerobot(path: Path) -> ImportedDomain:
             raise DatasetImportError(f"{source}: episode {episode['episode_index']}: data file {file} is missing")
         return file
 
+    def load(file: Path) -> dict:
+        """The numeric columns of one data file (small beside the videos), type-checked."""
+        table = _read_parquet(file, source)
+        missing = [c for c in columns if c not in table.column_names]
+        if missing:
+            raise DatasetImportError(f"{source}: {file} has no column(s) {missing} (meta/info.json lists them)")
+        return {"episode_index": _numeric_column(table, "episode_index", file, source, integer=True),
+                STATE_INPUT: _vector_column(table, STATE_INPUT, file, source, state_dim),
+                "action": _vector_column(table, "action", file, source, action_dim),
+                **{c: _numeric_column(table, c, file, source) for c in columns[3:]}}
+
     def chunks() -> Iterator[EpisodeChunk]:
         loaded_file, table = None, None
         decoders: dict[str, tuple[Path, Iterator]] = {}
         for episode in episodes:
             index, length = int(episode["episode_index"]), int(episode["length"])
             file = data_file(episode)
-            if file != loaded_file:  # numeric columns of one data file (small beside the videos)
-                loaded_file, table = file, pq.read_table(file, columns=columns)
-                table_episode = table.column("episode_index").to_numpy()
-            rows = np.flatnonzero(table_episode == index)
+            if file != loaded_file:
+                loaded_file, table = file, load(file)
+            rows = np.flatnonzero(table["episode_index"] == index)
             if len(rows) != length:
                 raise DatasetImportError(f"{source}: episode {index}: {file} holds {len(rows)} frames, "
                                          f"meta/episodes says {length}")
-            part = table.take(pa.array(rows))
-            states = np.asarray(part.column(STATE_INPUT).to_pylist(), np.float32).reshape(length, -1)
-            actions = np.asarray(part.column("action").to_pylist(), np.float32).reshape(length, -1)
-            rewards = (np.asarray(part.column("next.reward").to_numpy(zero_copy_only=False), np.float32)
-                       if has_reward else np.zeros(length, np.float32))
+            states, actions = table[STATE_INPUT][rows], table["action"][rows]
+            rewards = (np.asarray(table["next.reward"][rows], np.float32) if has_reward
+                       else np.zeros(length, np.float32))
+            terminal = is_terminal({c: table[c][rows[-1]] for c in terminal_columns})
             video_parts = {}
             for key in video_keys:
-                video = path / video_template.format(video_key=key, chunk_index=episode[f"videos/{key}/chunk_index"],
-                                                     file_index=episode[f"videos/{key}/file_index"])
+                video = video_file(episode, key)
                 if not video.is_file():
                     raise DatasetImportError(f"{source}: episode {index}: video {video} of camera {key!r} is missing")
                 if key not in decoders or decoders[key][0] != video:
                     decoders[key] = (video, _video_frames(video, key))
                 video_parts[key] = (decoders[key][1], float(episode[f"videos/{key}/from_timestamp"]),
                                     float(episode[f"videos/{key}/to_timestamp"]))
-            yield from _lerobot_episode(index, states, actions, rewards, video_parts, float(info.get("fps", 30)), source)
+            yield from _lerobot_episode(index, states, actions, rewards, terminal, video_parts,
+                                        float(info.get("fps", 30)), source)
 
-    return ImportedDomain(source, spec, chunks())
+    return ImportedDomain(source, spec, chunks(), frame_encodings=encodings, skipped_features=skipped)
 
 
-def _lerobot_episode(index, states, actions, rewards, video_parts, fps, source) -> Iterator[EpisodeChunk]:
-    """One LeRobot episode in chunks: N frames are N rows (the last row's action and reward are dropped,
-    the layout's last row holds s_T only); frames are pulled from each camera's decoder in order, and
-    frame i must sit at from_timestamp + i / fps (within half a frame) and before to_timestamp."""
+def _lerobot_episode(index, states, actions, rewards, terminal, video_parts, fps, source) -> Iterator[EpisodeChunk]:
+    """One LeRobot episode in chunks: N frames are N rows, every row keeps its action and ``next.reward``;
+    the last row is a final step (its next state was not recorded), terminal if the data says so.
+    Frames are pulled from each camera's decoder in order, and frame i must sit at from_timestamp + i / fps
+    (within half a frame) and before to_timestamp."""
     n = len(states)
     for start in range(0, n, CHUNK_ROWS):
         stop = min(start + CHUNK_ROWS, n)
@@ -359,7 +596,7 @@ def _lerobot_episode(index, states, actions, rewards, video_parts, fps, source) 
         is_last = np.zeros(stop - start, bool)
         is_last[-1] = stop == n
         yield EpisodeChunk(index, states[start:stop], actions[start:stop], rewards[start:stop], is_last,
-                           np.zeros(stop - start, bool), frames)
+                           is_last & terminal, frames, final_step=is_last.copy())
 
 
 # --- the project's own Parquet layout -----------------------------------------------------------
@@ -369,25 +606,36 @@ def read_own_parquet(path: Path) -> ImportedDomain:
     steps_file = path / "steps.parquet"
     if not steps_file.is_file():
         raise DatasetImportError(f"{source} has no steps.parquet (docs/DATA.md describes the layout)")
-    schema = pq.read_schema(steps_file)
+    schema = _parquet_schema(steps_file, source)
     required = ("episode", "observation", "action", "is_last")
     missing = [c for c in required if c not in schema.names]
     if missing:
-        raise DatasetImportError(f"{source}: steps.parquet lacks column(s) {missing} (it has {schema.names})")
+        raise DatasetImportError(f"{source}: {steps_file} lacks column(s) {missing} (it has {schema.names})")
     for column in ("observation", "action"):
-        if not pa.types.is_fixed_size_list(schema.field(column).type):
-            raise DatasetImportError(f"{source}: column {column!r} must be a fixed-size list of floats, "
-                                     f"got {schema.field(column).type}")
+        kind = schema.field(column).type
+        if not (pa.types.is_fixed_size_list(kind) and (pa.types.is_floating(kind.value_type)
+                                                       or pa.types.is_integer(kind.value_type))):
+            raise DatasetImportError(f"{source}: {steps_file}: column {column!r} must be a fixed-size list of floats, "
+                                     f"got {kind}")
+    column_kinds = {"episode": ("an integer", pa.types.is_integer), "is_last": ("bool", pa.types.is_boolean),
+                    "is_terminal": ("bool", pa.types.is_boolean), "final_step": ("bool", pa.types.is_boolean),
+                    "reward": ("a number", lambda t: pa.types.is_floating(t) or pa.types.is_integer(t))}
+    for column, (wanted, accepts) in column_kinds.items():
+        if column in schema.names and not accepts(schema.field(column).type):
+            raise DatasetImportError(f"{source}: {steps_file}: column {column!r} is {schema.field(column).type}; "
+                                     f"it must be {wanted} (docs/DATA.md lists the column types)")
     has_reward = "reward" in schema.names
     camera_files = sorted((path / "images").glob("*.parquet")) if (path / "images").is_dir() else []
     cameras, frame_columns = {}, {}
     for file in camera_files:
         try:
-            frame_columns[file.stem] = frame_column(pq.read_schema(file))
+            frame_columns[file.stem] = frame_column(_parquet_schema(file, source))
         except ValueError as error:
+            if isinstance(error, DatasetImportError):
+                raise
             raise DatasetImportError(f"{source}: {file}: {error}") from None
         kind, shape = frame_columns[file.stem]
-        first = next(pq.ParquetFile(file).iter_batches(batch_size=1, columns=[kind]), None)
+        first = next(_batches(file, source, 1, [kind]), None)
         if first is None or first.num_rows == 0:
             raise DatasetImportError(f"{source}: {file} holds no frames")
         try:
@@ -396,13 +644,15 @@ def read_own_parquet(path: Path) -> ImportedDomain:
             raise DatasetImportError(f"{source}: {file}: the first frame cannot be decoded ({error})") from None
     spec = DatasetSpec(schema.field("observation").type.list_size, schema.field("action").type.list_size,
                        cameras, None, has_reward)
-    columns = [c for c in ("episode", "observation", "action", "reward", "is_last", "is_terminal") if c in schema.names]
+    columns = [c for c in ("episode", "observation", "action", "reward", "is_last", "is_terminal", "final_step")
+               if c in schema.names]
+    encodings = {camera: {"encoding": "PNG" if frame_columns[camera][0] == "png" else "raw uint8 RGB", "lossy": False}
+                 for camera in cameras}
 
     def chunks() -> Iterator[EpisodeChunk]:
-        images = {f.stem: pq.ParquetFile(f).iter_batches(batch_size=CHUNK_ROWS, columns=[frame_columns[f.stem][0]])
-                  for f in camera_files}
+        images = {f.stem: _batches(f, source, CHUNK_ROWS, [frame_columns[f.stem][0]]) for f in camera_files}
         pending = {camera: [] for camera in images}
-        for batch in pq.ParquetFile(steps_file).iter_batches(batch_size=CHUNK_ROWS, columns=columns):
+        for batch in _batches(steps_file, source, CHUNK_ROWS, columns):
             n = batch.num_rows
             get = {name: batch.column(i) for i, name in enumerate(batch.schema.names)}
             frames = {}
@@ -421,6 +671,10 @@ def read_own_parquet(path: Path) -> ImportedDomain:
             episode = get["episode"].to_numpy()
             is_last = get["is_last"].to_numpy(zero_copy_only=False)
             is_terminal = get["is_terminal"].to_numpy(zero_copy_only=False) if "is_terminal" in get else np.zeros(n, bool)
+            final_step = get["final_step"].to_numpy(zero_copy_only=False) if "final_step" in get else np.zeros(n, bool)
+            if any(get[c].null_count for c in get if c != "reward"):
+                column = next(c for c in get if c != "reward" and get[c].null_count)
+                raise DatasetImportError(f"{source}: {steps_file}: column {column!r} has empty (null) values")
             states = get["observation"].flatten().to_numpy().reshape(n, -1).astype(np.float32)
             actions = get["action"].flatten().to_numpy().reshape(n, -1).astype(np.float32)
             rewards = (get["reward"].to_numpy(zero_copy_only=False).astype(np.float32) if has_reward
@@ -429,12 +683,29 @@ def read_own_parquet(path: Path) -> ImportedDomain:
             cuts = np.union1d(np.flatnonzero(np.diff(episode)) + 1, np.flatnonzero(is_last[:-1]) + 1)
             for lo, hi in zip([0, *cuts], [*cuts, n]):
                 yield EpisodeChunk(int(episode[lo]), states[lo:hi], actions[lo:hi], rewards[lo:hi], is_last[lo:hi],
-                                   is_terminal[lo:hi], {c: f[lo:hi] for c, f in frames.items()})
+                                   is_terminal[lo:hi], {c: f[lo:hi] for c, f in frames.items()}, final_step[lo:hi])
         for camera, stream in images.items():
             if sum(map(len, pending[camera])) or next(stream, None) is not None:
                 raise DatasetImportError(f"{source}: images/{camera}.parquet has more frames than steps.parquet has rows")
 
-    return ImportedDomain(source, spec, chunks())
+    return ImportedDomain(source, spec, chunks(), frame_encodings=encodings)
+
+
+def _parquet_schema(file: Path, source: str) -> pa.Schema:
+    try:
+        return pq.read_schema(file)
+    except (pa.ArrowException, OSError) as error:
+        raise DatasetImportError(f"{source}: {file} is not a readable Parquet file ({type(error).__name__}: {error}): "
+                                 "truncated, empty (0 bytes) or not Parquet") from None
+
+
+def _batches(file: Path, source: str, size: int, columns: list[str]) -> Iterator[pa.RecordBatch]:
+    """Record batches of ``file``; a damaged row group fails naming the file."""
+    try:
+        yield from pq.ParquetFile(file).iter_batches(batch_size=size, columns=columns)
+    except (pa.ArrowException, OSError) as error:
+        raise DatasetImportError(f"{source}: {file} cannot be read past a damaged part ({type(error).__name__}: "
+                                 f"{error}): the file is truncated or corrupt") from None
 
 
 READERS = {"minari": read_minari, "lerobot": read_lerobot, "parquet": read_own_parquet}

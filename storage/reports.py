@@ -37,6 +37,15 @@ def neighbours_cell(entry: dict) -> str:
     return ", ".join(f"{n['name']} ({n['measured_return']:.1f})" for n in entry.get("neighbours") or [])
 
 
+def frames_lines(evaluation: dict) -> list[str]:
+    """A note when the dataset's frames are lossy (JPEG, a video codec): φ saw decoded frames, not the camera's."""
+    lossy = evaluation.get("lossy_frames") or {}
+    if not lossy:
+        return []
+    return ["", "Frames are lossy: " + "; ".join(f"{camera}: {how}" for camera, how in sorted(lossy.items()))
+            + " (the image encoders saw the decoded frames)."]
+
+
 def answer_line(evaluation: dict) -> str | None:
     """How the ranking was made: the answer rule, the representation it chose, the predictor."""
     answer = evaluation.get("answer")
@@ -52,6 +61,7 @@ def markdown(run_id: str, evaluation: dict) -> str:
              f"{len(evaluation['values'])} measured policies; mean ± 95% interval over cross-validation folds.", "",
              "| representation | " + " | ".join(h for _, h in HEADERS) + " |", "|---|---|---|---|"]
     lines += ["| " + " | ".join(row) + " |" for row in results_table(evaluation)]
+    lines += frames_lines(evaluation)
     calibrated = evaluation.get("calibration")
     if calibrated:
         lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "

@@ -7,7 +7,8 @@
 
 Columns ``checkpoint`` and ``return`` are required; others are ignored. Checkpoint paths are
 relative to the CSV's folder unless absolute. The file is checked whole before anything is
-recorded: one bad row rejects it, naming the line and the field.
+recorded: one bad row rejects it, naming the line and the field (a path that is not a checkpoint
+file, e.g. ``../../../../etc/passwd``, is a bad row).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+
+from pi2vec_core.checkpoint_files import checkpoint_file_problem
 
 REQUIRED = ("checkpoint", "return")
 
@@ -52,6 +55,9 @@ def read_returns_csv(path: str | Path) -> dict[Path, list[float]]:
             if not checkpoint.is_file():
                 raise ReturnsFileError(f"{path}, line {line}: checkpoint {reference!r} does not exist "
                                        f"(relative paths start at {path.parent})")
+            problem = checkpoint_file_problem(checkpoint.resolve())
+            if problem:  # e.g. ../../../../etc/passwd: never registered, never retried
+                raise ReturnsFileError(f"{path}, line {line}: checkpoint {reference!r} is refused: {problem}")
             returns.setdefault(checkpoint.resolve(), []).append(value)
     if not returns:
         raise ReturnsFileError(f"{path} holds no rows: one line per measured episode, checkpoint,return")

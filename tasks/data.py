@@ -31,8 +31,12 @@ def collect_dataset(store: str, dataset: dict) -> dict:
 
 def dataset_ref(path, cameras: list[str]) -> dict:
     manifest = read_manifest(path)
-    return {"path": str(path), "key": manifest["key"], "sha": sha256_json(manifest["files"]), "rows": manifest["rows"],
-            "cameras": cameras, "spec": dataset_spec(manifest).to_dict()}
+    ref = {"path": str(path), "key": manifest["key"], "sha": sha256_json(manifest["files"]), "rows": manifest["rows"],
+           "cameras": cameras, "spec": dataset_spec(manifest).to_dict()}
+    lossy = {c: f["encoding"] for c, f in (manifest.get("frames") or {}).items() if f.get("lossy") and c in cameras}
+    if lossy:  # the report says so (absent otherwise, so collected datasets keep their cache keys)
+        ref["lossy_frames"] = lossy
+    return ref
 
 
 @task(name="open-imported-dataset", cache_policy=NO_CACHE)

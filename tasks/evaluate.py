@@ -132,6 +132,7 @@ def evaluate(
                                                       selection_config.to_dict()))
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],
             "ranking": ranking, "ranked_with": chosen, "calibration": calibrated,
+            "lossy_frames": dataset.get("lossy_frames") or {},
             "answer": {"rule": config.answer, "predictor": config.predictor,
                        "row": answer_row(config.answer, config.predictor), "pool": list(candidates)}}
 

@@ -9,6 +9,7 @@ from prefect import task
 
 from pi2vec_core.encoders import EncoderConfig, StateStatistics, build_encoder
 from pi2vec_core.features import PCAConfig, fit_pca
+from pi2vec_core.stopping import raise_if_stop_requested
 from storage.arrays import read_matrix, write_matrix
 from storage.datasets import iter_image_batches, read_manifest, read_steps
 from storage.files import sha256_json
@@ -36,6 +37,7 @@ def encode_view(store: str, dataset_path: str, dataset_sha: str, encoder: dict, 
         progress = Progress(f"encode-{config.name}-{view}", manifest["rows"], "images encoded")
         chunks, done = [], 0
         for images in iter_image_batches(dataset_path, view, config.batch_size):
+            raise_if_stop_requested()  # Ctrl-C: stop between batches, not after the whole view
             chunks.append(model.encode(images))
             done += len(images)
             progress.update(done)

@@ -70,7 +70,7 @@ def train_psi(
     with training_slot():  # the body runs only on a cache miss
         phi = read_matrix(features["path"], "phi")
         result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
-                                 variant, config, canonical_rows, steps.get("is_terminal"))
+                                 variant, config, canonical_rows, steps.get("is_terminal"), steps.get("final_step"))
     key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
@@ -91,7 +91,7 @@ def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, a
     with training_slot():
         value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
                                  read_matrix(actions["path"], "action"), config, canonical_rows,
-                                 steps.get("is_terminal"))
+                                 steps.get("is_terminal"), steps.get("final_step"))
     return {"value": value}
 
 
@@ -128,12 +128,14 @@ def register_policies(store: str, policies: list[dict]) -> None:
 
 
 @task(name="record-outcomes", cache_policy=NO_CACHE)
-def record_outcomes(store: str, outcomes: list[dict]) -> dict[str, dict[str, float | None]]:
+def record_outcomes(store: str, outcomes: list[dict], file_errors: dict[str, str | None] | None = None,
+                    ) -> dict[str, dict[str, float | None]]:
     """Per policy: store its measured return, or mark it failed with the message the user sees.
 
     ``outcomes``: dicts with policy_id, task (its setting), measurement (mean_return, stderr,
     success_rate and, from a rollout or a returns CSV, episode_returns and source; or None) and
-    error (None when it did not fail).
+    error (None when it did not fail). ``file_errors``: checkpoint path -> that file's fault or
+    None, kept on its registered row.
 
     Returns setting -> policy_id -> the measured return on record (rollouts, declared, sidecar or
     `pi2vec measure`).
@@ -146,4 +148,6 @@ def record_outcomes(store: str, outcomes: list[dict]) -> dict[str, dict[str, flo
             outcome["error"], None if m is None else m.get("episode_returns"),
             "rollout" if m is None else m.get("source", "rollout")))
     catalog = Catalog(store)
+    if file_errors:
+        catalog.record_checkpoint_errors(file_errors)
     return {setting: catalog.record_outcomes(setting, rows) for setting, rows in by_setting.items()}

@@ -1,6 +1,6 @@
 """The published AOPS cartpole arrays through the public evaluation API.
 
-Reference figures (../shared/external/aops_cartpole/README.md, computed independently):
+Reference figures (the data's README beside the published archive, computed independently):
 Actions NMAE 0.11, Spearman 0.64, regret@1 0.18; FQE Spearman 0.67, regret@1 0.16.
 Ours must land within ±0.03 with the same protocol (3-fold CV, 20 random repeats).
 """
@@ -13,13 +13,13 @@ import pytest
 from pi2vec_core.aggregate import actions_representation
 from pi2vec_core.evaluation import cross_validate, score_predictions
 
-ARCHIVE = Path(__file__).resolve().parents[2] / "shared" / "external" / "aops_cartpole" / "aops_cartpole.npz"
+ARCHIVE = Path(__file__).resolve().parents[1] / "data" / "aops_cartpole.npz"  # shipped in the repository
 
 
 @pytest.fixture(scope="module")
 def aops():
     if not ARCHIVE.exists():
-        pytest.fail(f"{ARCHIVE} is missing: the AOPS data ships in ../shared/external/aops_cartpole/")
+        pytest.fail(f"{ARCHIVE} is missing: the AOPS data ships in the repository's data/ (data/README.md)")
     data = np.load(ARCHIVE)
     return {
         "actions": actions_representation(data["actions"]).astype(np.float64),

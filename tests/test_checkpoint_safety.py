@@ -90,3 +90,31 @@ def test_symbolic_shapes_that_torch_writes_are_accepted(expression):
 def test_symbolic_shapes_with_code_are_refused(expression):
     with pytest.raises(UnsafeArchiveError):
         check_expression(expression)
+
+
+class DictPolicy(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.layer = torch.nn.Linear(39 + 3, 4)
+
+    def forward(self, inputs):
+        image = inputs["observation.images.corner"].mean((2, 3))
+        return torch.tanh(self.layer(torch.cat([inputs["observation.state"], image], 1)))
+
+
+def test_a_dict_input_program_acts_whatever_order_its_sidecar_lists_the_inputs(tmp_path):
+    torch.manual_seed(0)
+    module = DictPolicy().eval()
+    example = {"observation.state": torch.zeros(2, 39), "observation.images.corner": torch.zeros(2, 3, 8, 8)}
+    batch = torch.export.Dim("batch", min=1, max=1024)
+    program = torch.export.export(module, (example,), dynamic_shapes=({k: {0: batch} for k in example},))
+    path = tmp_path / "camera.pt2"
+    torch.export.save(program, path)
+    path.with_suffix(".json").write_text('{"inputs": {"observation.images.corner": [3, 8, 8], "observation.state": [39]}}')
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(5, 8, 8, 3), dtype=np.uint8)
+    states = rng.uniform(-1, 1, size=(5, 39)).astype(np.float32)
+    actions = load_checkpoint(path).act_on({"observation.images.corner": frames, "observation.state": states})
+    expected = module({"observation.state": torch.from_numpy(states),
+                       "observation.images.corner": torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255})
+    np.testing.assert_allclose(actions, expected.detach().numpy(), atol=1e-5)

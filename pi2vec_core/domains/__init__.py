@@ -12,6 +12,11 @@ Row layout of an episode (every domain): T + 1 rows for T transitions; row t hol
 r_t = r(s_t, a_t); the last row (``is_last``) holds s_T only (its action and reward are unused).
 ``is_terminal`` on the last row says the episode ended in a terminal state (no bootstrapping from
 s_T); ``is_last`` without it is a truncation (time limit, end of the log).
+
+``final_step`` on a last row (LeRobot: a recorder logs a_T and r_T with the last frame but not the
+state after it) says its action and reward are real: the episode's final step, whose next state
+was not recorded. FQE counts its reward and never bootstraps past it; ψ has no s' for it and skips
+it. There ``is_terminal`` says whether that final step ended the episode in a terminal state.
 """
 
 from __future__ import annotations
@@ -97,6 +102,8 @@ class EpisodeChunk:
       is_last: [n] bool, True only on an episode's final row.
       is_terminal: [n] bool, True only on a final row that is a terminal state.
       frames: camera -> uint8 [n, H, W, 3].
+      final_step: [n] bool, True only on a last row whose action and reward are a recorded final step
+        (None: no such row).
     """
 
     episode: int
@@ -106,6 +113,10 @@ class EpisodeChunk:
     is_last: np.ndarray
     is_terminal: np.ndarray
     frames: dict[str, np.ndarray] = field(default_factory=dict)
+    final_step: np.ndarray | None = None
+
+    def final_steps(self) -> np.ndarray:
+        return np.zeros(len(self), bool) if self.final_step is None else np.asarray(self.final_step, bool)
 
     def __len__(self) -> int:
         return len(self.states)

@@ -9,7 +9,7 @@ Returns come from the user (sidecars, a returns CSV, ``pi2vec measure``), never 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,6 +71,11 @@ class ChunkValidator:
             self._fail(episode, "is_last is set before the chunk's final row: split episodes at their last frame")
         if (is_terminal & ~is_last).any():
             self._fail(episode, "is_terminal is set on a row that is not the episode's last")
+        final_step = np.asarray(chunk.final_steps())
+        if final_step.shape != (n,):
+            self._fail(episode, f"final_step has shape {final_step.shape}, expected {(n,)}")
+        if (final_step & ~is_last).any():
+            self._fail(episode, "final_step is set on a row that is not the episode's last")
         self._open_rows += n
         self.rows += n
         if is_last[-1]:
@@ -99,12 +104,17 @@ def validated(chunks: Iterable[EpisodeChunk], validator: ChunkValidator) -> Iter
 
 @dataclass
 class ImportedDomain:
-    """Offline data the user brought: a spec, a stream of chunks, and no simulator."""
+    """Offline data the user brought: a spec, a stream of chunks, and no simulator.
+
+    ``frame_encodings``: camera -> {"encoding": how the source stored its frames, "lossy": bool};
+    ``skipped_features``: source feature -> why it was not imported (e.g. a depth map)."""
 
     name: str
     spec: DatasetSpec
     chunks: Iterable[EpisodeChunk]
     simulator: None = None
+    frame_encodings: dict = field(default_factory=dict)
+    skipped_features: dict = field(default_factory=dict)
 
     def episodes(self) -> Iterator[EpisodeChunk]:
         return validated(self.chunks, ChunkValidator(self.spec, self.name))
