@@ -542,12 +542,27 @@ def report(store: Path = StoreOption, run_id: str = typer.Option(None, "--run", 
     typer.echo(f"files: {rows[0][0]}")
 
 
+def imported_dataset_lines(store: Path) -> None:
+    """Each imported dataset: its size, cameras, lossy frames and the features left out."""
+    from storage.import_names import imported_datasets
+
+    for entry in imported_datasets(store):
+        typer.echo(f"  imported dataset {entry['name']!r}: {entry['kind']}, {entry['episodes']} episodes, "
+                   f"{entry['rows']} rows, cameras {sorted(entry['spec']['cameras']) or 'none'} ({entry['source']})")
+        lossy = {camera: f["encoding"] for camera, f in entry.get("frames", {}).items() if f.get("lossy")}
+        if lossy:
+            typer.echo("    lossy frames: " + "; ".join(f"{camera}: {how}" for camera, how in sorted(lossy.items())))
+        for feature, reason in sorted(entry.get("skipped_features", {}).items()):
+            typer.echo(f"    left out: {feature}: {reason}")
+
+
 @app.command()
 def status(store: Path = StoreOption):
     """What the store holds: policies, Ψ rows, runs."""
     store = store or default_store()
     if not (store / "pi2vec.duckdb").is_file():
-        typer.echo(f"{store}: empty (no catalog yet); run `pi2vec run`")
+        typer.echo(f"{store}: no catalog yet (no run); run `pi2vec run` or `pi2vec add`")
+        imported_dataset_lines(store)
         return
     catalog = existing_catalog_or_exit(store)
     (policies, failed, measured), = catalog.query(  # a failed policy counts as failed only, measured or not
@@ -558,11 +573,7 @@ def status(store: Path = StoreOption):
     typer.echo(f"store {store}\n  policies: {policies} ({measured} measured, {policies - measured - failed} unmeasured, "
                f"{failed} failed)\n  Ψ rows: {psi}\n  completed runs: {runs} (last {last})\n"
                f"  registered checkpoints: {len(catalog.checkpoints())}")
-    from storage.import_names import imported_datasets
-
-    for entry in imported_datasets(store):
-        typer.echo(f"  imported dataset {entry['name']!r}: {entry['kind']}, {entry['episodes']} episodes, "
-                   f"{entry['rows']} rows, cameras {sorted(entry['spec']['cameras']) or 'none'} ({entry['source']})")
+    imported_dataset_lines(store)
     for setting in catalog.settings():
         typer.echo(f"  setting {setting}: latest run {catalog.latest_run(setting)}")
     shown = set()

@@ -19,7 +19,7 @@ def test_evaluate_the_embedded_aops_data():
 def test_read_only_commands_on_a_store_without_a_catalog_say_so_and_create_nothing(tmp_path):
     store = tmp_path / "empty"
     status = runner.invoke(app, ["status", "--store", str(store)])
-    assert status.exit_code == 0 and "empty (no catalog yet)" in status.output
+    assert status.exit_code == 0 and "no catalog yet" in status.output
     for command in ("rank", "report"):
         result = runner.invoke(app, [command, "--store", str(store)])
         assert result.exit_code == 1 and "holds no pi2vec catalog" in flat(result.output), command

@@ -128,6 +128,8 @@ def test_lerobot_recorded_the_default_way_keeps_frames_rewards_and_leaves_depth_
     assert sorted(dataset_spec(manifest).cameras) == ["corner", "topview"]  # depth is no RGB camera
     assert manifest["frames"]["corner"] == {"encoding": "av1 video, yuv420p", "lossy": True}
     assert "observation.images.depth" in manifest["skipped_features"]
+    status = flat(runner.invoke(app, ["status", "--store", str(tmp_path / "store")]).output)
+    assert "left out: observation.images.depth" in status and "lossy frames: corner: av1" in status
     steps = read_steps(dataset)
     for camera_index, camera in enumerate(("corner", "topview")):
         written = np.stack([frame_pattern(e * 100 + t, camera_index, 32) for e in range(4) for t in range(12)])
@@ -324,6 +326,8 @@ def test_minari_with_its_defaults_imports_jpeg_frames_and_says_they_are_lossy(tm
                                  "--store", str(tmp_path / "store")])
     assert result.exit_code == 0, result.output
     assert "camera pixels: frames are lossy (JPEG (minari jpeg_encoding))" in flat(result.output)
+    status = runner.invoke(app, ["status", "--store", str(tmp_path / "store")])
+    assert "imported dataset 'pendulum'" in status.output and "lossy frames: pixels: JPEG" in flat(status.output)
     path = imported_dataset_path(tmp_path / "store", "pendulum")
     manifest = verify_dataset(path)
     assert manifest["frames"] == {"pixels": {"encoding": "JPEG (minari jpeg_encoding)", "lossy": True}}
