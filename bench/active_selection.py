@@ -71,8 +71,8 @@ def zoo_setting(store: Path, task: str, episodes: int) -> dict | None:
 
 def episode_returns(store: Path, task: str, zoo: list[tuple], episodes: int) -> list[np.ndarray]:
     """Seeded rollouts (seeds apart from the ground truth's) of every zoo policy, cached per task."""
-    from pi2vec_core.domains.metaworld.collection import rollout
-    from pi2vec_core.policies import load_policy
+    from pi2vec_domains.metaworld.collection import rollout
+    from pi2vec_domains.registry import load_policy
 
     cache = store / "active-selection" / f"{task}-{episodes}-episodes.json"
     known = json.loads(cache.read_text()) if cache.is_file() else {}

@@ -4,7 +4,7 @@
                                            [--psi-steps 2500] [--clip W] [--vit W]
 
 Per setting (default: the paper's 4 Metaworld tasks × 3 views = 12):
-  1. zoo      12 CNN policies that see that camera and the state (pi2vec_core/domains/metaworld/
+  1. zoo      12 CNN policies that see that camera and the state (pi2vec_domains/metaworld/
               camera_zoo.py): one BC family varied in width, data and steps, plus 2 untrained;
   2. truth    --episodes seeded rollouts of --horizon steps per member, rendering its camera
               (MetaworldSimulator), written into each member's sidecar as measured_return;
@@ -27,8 +27,8 @@ from pathlib import Path
 from study_common import TASKS, average_table, returns_line, run_setting, setting_config, setting_rows
 
 from deploy.server import prefect_api
-from pi2vec_core.domains.metaworld.camera_zoo import CameraZooConfig, make_camera_zoo
-from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
+from pi2vec_domains.metaworld.camera_zoo import CameraZooConfig, make_camera_zoo
+from pi2vec_domains.metaworld.collection import MetaworldSimulator
 
 CAMERAS = ("corner", "corner2", "topview")
 RESOLUTION = 64

@@ -19,7 +19,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig  # noqa: E402
+from pi2vec_domains.metaworld.collection import DatasetConfig  # noqa: E402
 from pi2vec_core.encoders import EncoderConfig, build_encoder  # noqa: E402
 from storage.collected_datasets import write_dataset  # noqa: E402
 from storage.datasets import iter_image_batches  # noqa: E402

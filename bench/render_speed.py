@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from pi2vec_core.domains.metaworld.envs import DEFAULT_CAMERAS, GL_BACKEND, EnvConfig, MetaworldEnv, is_blank
+from pi2vec_domains.metaworld.envs import DEFAULT_CAMERAS, GL_BACKEND, EnvConfig, MetaworldEnv, is_blank
 
 
 def frames_per_second(env: MetaworldEnv, frames: int) -> float:

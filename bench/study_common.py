@@ -88,9 +88,9 @@ def save_random_policy(path: Path, seed: int) -> str:
     """A TorchScript untrained MLP policy made like the zoo's random members (seed 10_000 + ``seed``)."""
     import torch
 
-    from pi2vec_core.domains.metaworld.envs import OBSERVATION_DIM
+    from pi2vec_domains.metaworld.envs import OBSERVATION_DIM
     from pi2vec_core.seeding import seeded
-    from pi2vec_core.domains.metaworld.zoo import MLPPolicy, ZooConfig
+    from pi2vec_domains.metaworld.zoo import MLPPolicy, ZooConfig
 
     net = seeded(10_000 + seed,
                  lambda: MLPPolicy(ZooConfig().hidden, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM)))
@@ -166,8 +166,8 @@ def returns_line(evaluation: dict) -> str:
 def training_data(store: Path, task: str = "assembly-v3", encoder_name: str = "random") -> dict:
     """The study's data for one task (computed, or cached): φ per view, PCA φ, dataset, π(s), returns."""
     from pi2vec_core.encoders import EncoderConfig
-    from pi2vec_core.policies import policy_identity
-    from pi2vec_core.domains.metaworld.zoo import ZooConfig
+    from pi2vec_domains.registry import policy_identity
+    from pi2vec_domains.metaworld.zoo import ZooConfig
     from storage.arrays import read_matrix
     from storage.datasets import read_steps
     from storage.zoo import read_zoo, zoo_directory

@@ -18,7 +18,7 @@ from prefect.events.schemas.deployment_triggers import DeploymentEventTrigger
 
 from deploy.watch import EVENT
 from flows.pipeline import pipeline
-from pi2vec_core.checkpoint_files import checkpoint_file_problem
+from pi2vec_domains.checkpoint_files import checkpoint_file_problem
 from storage.catalog import Catalog
 
 

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pi2vec_core.checkpoint_files import CHECKPOINT_SUFFIXES
+from pi2vec_domains.checkpoint_files import CHECKPOINT_SUFFIXES
 from storage.files import sha256_file, write_json
 
 EVENT = "pi2vec.checkpoint.landed"

@@ -28,9 +28,10 @@ from prefect import flow, get_run_logger
 from prefect.futures import PrefectFuture
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from pi2vec_core.pipeline_config import PipelineConfig, encoder_label, load_config
-from pi2vec_core.domains import camera_of, setting_name
-from pi2vec_core.policies import declared_inputs, is_expert_spec, policy_identity, read_sidecar
+from flows.config import PipelineConfig, encoder_label, load_config
+from pi2vec_domains.protocol import camera_of, setting_name
+from pi2vec_domains.policies import declared_inputs, read_sidecar
+from pi2vec_domains.registry import is_expert_spec, policy_identity
 from pi2vec_core.stopping import stop_on_interrupt
 from storage.catalog import Catalog
 from storage.files import ensure_store, sha256_json, store_lock

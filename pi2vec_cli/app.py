@@ -95,9 +95,9 @@ def metaworld(
     """Make a small dataset and a 12-policy zoo for one task, and print the zoo's returns."""
     import numpy as np
 
-    from pi2vec_core.domains.metaworld.collection import DatasetConfig, rollout
-    from pi2vec_core.policies import load_policy
-    from pi2vec_core.domains.metaworld.zoo import ZooConfig, make_zoo
+    from pi2vec_domains.registry import DatasetConfig, rollout
+    from pi2vec_domains.registry import load_policy
+    from pi2vec_domains.registry import ZooConfig, make_zoo
     from storage.collected_datasets import write_dataset
     from storage.datasets import read_manifest
     from storage.zoo import read_zoo, write_zoo, zoo_directory
@@ -139,7 +139,7 @@ TimingsOption = typer.Option(False, "--timings", help="print the wall seconds of
 
 
 def checked_config(path: Path | None) -> Path:
-    from pi2vec_core.pipeline_config import load_config
+    from flows.config import load_config
 
     path = path or DEFAULT_CONFIG
     try:
@@ -287,7 +287,7 @@ def add(
             declared = read_returns_csv(returns)  # checked whole before anything is recorded
         except (ValueError, FileNotFoundError) as error:
             raise typer.BadParameter(str(error), param_hint="--returns") from None
-    from pi2vec_core.checkpoint_files import checkpoint_file_problem
+    from pi2vec_domains.checkpoint_files import checkpoint_file_problem
 
     catalog = Catalog(store)
     registered = []
@@ -302,7 +302,7 @@ def add(
         catalog.register_checkpoint(str(checkpoint.resolve()))
         registered.append(str(checkpoint.resolve()))
     if declared:
-        from pi2vec_core.policies import policy_identity
+        from pi2vec_domains.registry import policy_identity
 
         catalog.declare_returns([(policy_identity(c), str(c), values) for c, values in declared.items()], str(returns))
         typer.echo(f"recorded measured returns of {len(declared)} checkpoint(s) from {returns}")
@@ -493,7 +493,7 @@ def setting_of_checkpoint(catalog, checkpoint: str, state):
 
     path = Path(checkpoint)
     if path.is_file():
-        from pi2vec_core.policies import policy_identity
+        from pi2vec_domains.registry import policy_identity
 
         rows = catalog.query("select task from policies where policy_id = ?", [policy_identity(str(path))])
     else:
@@ -515,7 +515,7 @@ def resolve_policy(checkpoint: str, state) -> str:
     by_name = {p["name"]: p["policy_id"] for p in state.policies}
     path = Path(checkpoint)
     if path.is_file():
-        from pi2vec_core.policies import policy_identity
+        from pi2vec_domains.registry import policy_identity
 
         policy_id = policy_identity(str(path))
         if policy_id in by_name.values():
@@ -589,7 +589,7 @@ def policies_named(catalog, target: str) -> tuple[dict[str, list[dict]], list[st
     """The policies ``target`` names (policy_id -> its rows, one per setting) and the registered checkpoint
     paths it names. An existing file is named by its bytes (and its path); anything else by policy name or
     by a registered path whose file is gone."""
-    from pi2vec_core.policies import policy_identity
+    from pi2vec_domains.registry import policy_identity
 
     path = Path(target)
     resolved = str(path.resolve())
@@ -607,7 +607,7 @@ def policies_named(catalog, target: str) -> tuple[dict[str, list[dict]], list[st
 
 def registered_copies(catalog, policy_id: str) -> list[str]:
     """Registered checkpoint paths whose bytes are the policy (copies included: each would register it again)."""
-    from pi2vec_core.policies import policy_identity
+    from pi2vec_domains.registry import policy_identity
 
     out = []
     for path in catalog.checkpoints():

@@ -1,6 +1,6 @@
 """From a dataset's arrays to one policy's representations: Ψ (π2vec), FQE value, Actions.
 
-Rows follow the dataset layout of ``pi2vec_core.domains`` (T + 1 rows per episode, the last one
+Rows follow the dataset layout of ``pi2vec_domains.protocol`` (T + 1 rows per episode, the last one
 ``is_last``): transitions are the rows that are not last, and s' is the next row. A transition
 into a terminal row (``is_terminal``) does not bootstrap; one into a truncated last row does.
 A last row flagged ``final_step`` holds a recorded final step (a_T, r_T, no s'): the transition

@@ -15,9 +15,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig, Episode, collect_demonstrations
-from pi2vec_core.domains.metaworld.envs import ACTION_DIM, OBSERVATION_DIM
-from pi2vec_core.domains import DatasetSpec
+from pi2vec_domains.registry import DatasetConfig, Episode, collect_demonstrations
+from pi2vec_domains.registry import ACTION_DIM, OBSERVATION_DIM
+from pi2vec_domains.protocol import DatasetSpec
 from storage.datasets import FORMAT_VERSION, MANIFEST, verify_dataset
 from storage.files import atomic_directory, sha256_file, write_json
 

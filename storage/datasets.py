@@ -1,7 +1,7 @@
 """The offline dataset on disk, for reading: Parquet steps, PNG images per view, a manifest of sha256s.
 
     datasets/<key>/
-      steps.parquet            one row per state (see pi2vec_core.domains.metaworld.collection)
+      steps.parquet            one row per state (see pi2vec_domains.metaworld.collection)
       images/<camera>.parquet  episode, step, png — row-aligned with steps.parquet
       manifest.json            config, rows, and the sha256 and size of every file
 
@@ -22,7 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from pi2vec_core.domains import STATE_INPUT, DatasetSpec, camera_of
+from pi2vec_domains.protocol import STATE_INPUT, DatasetSpec, camera_of
 from storage.files import sha256_file
 
 MANIFEST = "manifest.json"

@@ -9,7 +9,7 @@ Accepted sources (docs/DATA.md has a worked example of each):
 - ``parquet``: the project's own layout (steps.parquet + images/<camera>.parquet), written by a
   team from its logs.
 
-Every chunk is checked (``pi2vec_core.domains.imported.ChunkValidator``) before it is written; the
+Every chunk is checked (the imported domain's ``ChunkValidator``) before it is written; the
 directory is written under a temporary name and renamed when complete, so a failed import leaves
 the store as it was. The dataset key is a hash of the source's bytes and the importer: importing
 the same bytes again is a cache hit (re-verified, not re-read). ``imports/<name>.json`` maps a
@@ -34,8 +34,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pi2vec_core.domains import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_of
-from pi2vec_core.domains.imported import DatasetImportError, ImportedDomain
+from pi2vec_domains.protocol import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_of
+from pi2vec_domains.registry import DatasetImportError, ImportedDomain
 from storage.datasets import (FORMAT_VERSION, MANIFEST, DatasetIntegrityError, decode_frames, frame_column,
                               read_manifest, verify_dataset)
 from storage.files import atomic_directory, sha256_file, sha256_json, write_json

@@ -17,7 +17,7 @@ import csv
 import math
 from pathlib import Path
 
-from pi2vec_core.checkpoint_files import checkpoint_file_problem
+from pi2vec_domains.checkpoint_files import checkpoint_file_problem
 
 REQUIRED = ("checkpoint", "return")
 

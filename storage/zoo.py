@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from pi2vec_core.domains.metaworld.zoo import ZooConfig, ZooMember
+from pi2vec_domains.registry import ZooConfig, ZooMember
 from storage.files import atomic_file, sha256_json, write_json
 
 INDEX = "zoo.json"

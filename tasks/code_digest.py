@@ -19,7 +19,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-PROJECT_PACKAGES = ("pi2vec_core", "storage", "tasks")
+PROJECT_PACKAGES = ("pi2vec_core", "pi2vec_domains", "storage", "tasks")
 # CPython 3.11's ast.parse is not thread-safe ("SystemError: AST constructor recursion depth
 # mismatch" when two task threads compute their keys at once, and Prefect then silently runs the
 # task without caching it): one digest at a time per process.

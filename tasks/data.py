@@ -1,7 +1,7 @@
 """Tasks that make the domain: the offline dataset (collected or imported), the policy zoo, ground-truth returns.
 
 A dataset is passed on as a ``DatasetRef`` dict: path, key, sha (of its manifest's file list), rows,
-cameras (the views the image encoders see) and spec (``pi2vec_core.domains.DatasetSpec``).
+cameras (the views the image encoders see) and spec (``pi2vec_domains.protocol.DatasetSpec``).
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from __future__ import annotations
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig, MetaworldSimulator
-from pi2vec_core.domains.metaworld.zoo import ZooConfig, make_zoo
+from pi2vec_domains.registry import DatasetConfig, simulator_for
+from pi2vec_domains.registry import ZooConfig, make_zoo
 from storage.collected_datasets import write_dataset
 from storage.datasets import dataset_spec, read_manifest, verify_dataset
 from storage.import_names import imported_dataset_path
@@ -72,4 +72,4 @@ def build_zoo(store: str, zoo: dict) -> list[dict]:
 def measure_return(reference: str, policy_id: str, env_task: str, episodes: int, seed: int, max_episode_steps: int) -> dict:
     """Ground truth from the domain's simulator: mean return, standard error, success rate and each
     return of seeded online episodes."""
-    return MetaworldSimulator(env_task).measure(reference, episodes, seed, max_episode_steps)
+    return simulator_for(env_task).measure(reference, episodes, seed, max_episode_steps)

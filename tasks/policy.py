@@ -13,7 +13,8 @@ from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.aggregate import sample_canonical_states
 from pi2vec_core.encoders import StateStatistics
-from pi2vec_core.policies import PROBE_BATCH, load_policy
+from pi2vec_domains.policies import PROBE_BATCH
+from pi2vec_domains.registry import load_policy
 from pi2vec_core.representation import policy_actions_representation, policy_fqe_value, policy_psi
 from pi2vec_core.successor import SFConfig, model_checkpoint
 from storage.arrays import read_matrix, write_matrix

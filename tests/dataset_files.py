@@ -218,7 +218,7 @@ def write_minari_dataset(datasets_root: Path, dataset_id: str = "pi2vec/pendulum
 
     import gymnasium as gym
 
-    import pi2vec_core.domains.metaworld.envs  # noqa: F401  (GL backend and triton before any GL context)
+    import pi2vec_domains.metaworld.envs  # noqa: F401  (GL backend and triton before any GL context)
 
     os.environ["MINARI_DATASETS_PATH"] = str(datasets_root)
     from gymnasium.wrappers import AddRenderObservation, TimeLimit

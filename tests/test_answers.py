@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pi2vec_core.evaluation import cross_validate, select_representation
-from pi2vec_core.pipeline_config import EvaluationConfig
+from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
 from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, StudyConfig, answer_pool, answer_row, join_blocks,
                                rank_new_policies, run_study, with_joined)

@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
 from study_common import SCALES, TASKS, average_table, oracle_best_phi, setting_config, toml_text  # noqa: E402
 
-from pi2vec_core.pipeline_config import parse_config  # noqa: E402
+from flows.config import parse_config  # noqa: E402
 
 
 @pytest.mark.parametrize("scale", sorted(SCALES))

@@ -21,7 +21,7 @@ from tasks.features import encode_view, prepare_features
 from tasks.policy import act, train_fqe, train_psi
 
 ROOT = Path(__file__).resolve().parents[1]
-METAWORLD_DOMAIN = {"pi2vec_core.domains.metaworld.envs", "pi2vec_core.domains.metaworld.collection", "pi2vec_core.domains.metaworld.zoo"}
+METAWORLD_DOMAIN = {"pi2vec_domains.metaworld.envs", "pi2vec_domains.metaworld.collection", "pi2vec_domains.metaworld.zoo"}
 UPSTREAM_OF_PSI = ("collect-dataset", "make-zoo", "measure-return", "act", "encode-view", "prepare-features")
 ZOO = 5  # tests/configs/tiny.toml
 TASKS = "act train_psi train_fqe collect_dataset build_zoo measure_return encode_view prepare_features".split()
@@ -31,7 +31,7 @@ def test_psi_training_does_not_depend_on_the_metaworld_domain():
     for task in (train_psi, train_fqe, encode_view, prepare_features):
         assert not METAWORLD_DOMAIN & set(code_modules(task)), task.name
     assert "pi2vec_core.successor" in code_modules(train_psi)
-    assert "pi2vec_core.domains.metaworld.envs" in code_modules(collect_dataset)
+    assert "pi2vec_domains.metaworld.envs" in code_modules(collect_dataset)
 
 
 def test_upstream_tasks_do_not_depend_on_the_psi_trainer():
@@ -43,7 +43,7 @@ def test_upstream_tasks_do_not_depend_on_the_psi_trainer():
 def project(tmp_path_factory) -> Path:
     """A copy of the project's code and configs (edited by the tests below, never the real tree)."""
     copy = tmp_path_factory.mktemp("project")
-    for package in ("pi2vec_core", "storage", "tasks", "flows", "deploy", "configs"):
+    for package in ("pi2vec_core", "pi2vec_domains", "storage", "tasks", "flows", "deploy", "configs"):
         shutil.copytree(ROOT / package, copy / package, ignore=shutil.ignore_patterns("__pycache__"))
     (copy / "tests" / "configs").mkdir(parents=True)
     shutil.copy(ROOT / "tests" / "configs" / "tiny.toml", copy / "tests" / "configs")
@@ -77,7 +77,7 @@ def test_a_comment_changes_no_key_and_code_changes_only_their_dependants(tmp_pat
     copy = tmp_path / "digests"
     shutil.copytree(project, copy)
     before = digests(copy)
-    envs, successor = copy / "pi2vec_core" / "domains" / "metaworld" / "envs.py", copy / "pi2vec_core" / "successor.py"
+    envs, successor = copy / "pi2vec_domains" / "metaworld" / "envs.py", copy / "pi2vec_core" / "successor.py"
     edit(envs, "from __future__ import annotations\n", "from __future__ import annotations\n# a comment\n")
     edit(successor, "from __future__ import annotations\n", "from __future__ import annotations\n\n\n# reformatted\n")
     assert digests(copy) == before
@@ -158,7 +158,7 @@ def test_first_run_with_a_cold_prefect_home_on_busy_cpus_succeeds(first_run, col
 
 
 def test_editing_metaworld_domain_code_reruns_no_train_psi(project, store, first_run, cold_env):
-    envs = project / "pi2vec_core" / "domains" / "metaworld" / "envs.py"
+    envs = project / "pi2vec_domains" / "metaworld" / "envs.py"
     envs.write_text(envs.read_text() + "\n# a comment\n\ndef _added_to_the_domain():\n    return 2\n")
     states = cli_run(project, store, cold_env)
     assert completed(states, "collect-dataset") == 1  # the domain's code is in its key ...

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from pi2vec_core.checkpoint_archive import UnsafeArchiveError, check_expression
-from pi2vec_core.policies import PolicyLoadError, load_checkpoint, probe_observations
+from pi2vec_domains.checkpoint_archive import UnsafeArchiveError, check_expression
+from pi2vec_domains.policies import PolicyLoadError, load_checkpoint, probe_observations
 from tests.crafted_archives import IGNORED_ROUTE, NATIVE_ROUTES, ROUTES, crafted_archive, pack, pickle_payload, plain_entries
 
 TESTS = Path(__file__).resolve().parent

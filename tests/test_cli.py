@@ -60,7 +60,7 @@ def test_the_metaworld_command_defaults_to_the_domain_cameras():
     import inspect
 
     from pi2vec_cli import app as cli
-    from pi2vec_core.domains.metaworld.envs import DEFAULT_CAMERAS
+    from pi2vec_domains.metaworld.envs import DEFAULT_CAMERAS
 
     option = inspect.signature(cli.metaworld).parameters["cameras"].default
     assert option.default == ",".join(DEFAULT_CAMERAS)

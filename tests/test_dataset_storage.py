@@ -7,7 +7,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig, collect_demonstrations
+from pi2vec_domains.metaworld.collection import DatasetConfig, collect_demonstrations
 from storage.collected_datasets import dataset_path, write_dataset
 from storage.datasets import MANIFEST, DatasetIntegrityError, read_images, read_manifest, read_steps, verify_dataset
 
@@ -108,7 +108,7 @@ def test_dataset_config_rejects_impossible_values():
 def test_a_policy_can_collect_the_dataset(tmp_path):
     """dataset.behaviour = a checkpoint: the dataset's actions are that policy's (no noise here)."""
     from conftest import save_checkpoint
-    from pi2vec_core.policies import load_policy
+    from pi2vec_domains.registry import load_policy
 
     reference = save_checkpoint(tmp_path / "behaviour.pt", seed=3)
     config = DatasetConfig(("drawer-open-v3",), 1, 6, (), 16, 0.0, 0, behaviour=reference)

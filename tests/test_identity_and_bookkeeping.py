@@ -55,7 +55,7 @@ def seeded_catalog(store: Path, tmp_path: Path) -> tuple[Catalog, Path]:
     catalog = Catalog(store)
     gone = save_state_policy(tmp_path / "gone.pt", seed=1)
     copy = shutil.copy(gone, tmp_path / "gone-copy.pt")
-    from pi2vec_core.policies import policy_identity
+    from pi2vec_domains.registry import policy_identity
 
     gone_id = policy_identity(gone)
     catalog.upsert_policies([

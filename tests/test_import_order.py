@@ -6,7 +6,7 @@ import sys
 
 def test_torchvision_after_a_gl_context_does_not_segfault():
     code = (
-        "from pi2vec_core.domains.metaworld.envs import EnvConfig, MetaworldEnv\n"
+        "from pi2vec_domains.metaworld.envs import EnvConfig, MetaworldEnv\n"
         "env = MetaworldEnv(EnvConfig(resolution=16, cameras=('corner',)), render=True)\n"
         "env.reset(0); env.render()\n"
         "import torchvision.ops\n"

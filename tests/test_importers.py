@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from conftest import flat, save_checkpoint
 from dataset_files import frame_pattern, lerobot_episode_arrays, write_lerobot_dataset, write_minari_dataset
 from pi2vec_cli.app import app
-from pi2vec_core.domains.imported import DatasetImportError
+from pi2vec_domains.imported import DatasetImportError
 from storage import importers
 from storage.datasets import dataset_spec, read_images, read_steps, verify_dataset
 from storage.import_names import imported_dataset_path
@@ -357,7 +357,7 @@ class ConstantPolicy(torch.nn.Module):
 def test_actions_far_outside_the_data_fail_the_policy_for_every_format(tmp_path, lerobot, kind):
     """Formats without an action space get bounds from the data (+25% of its range): a policy that always
     outputs 5.0 on data in [-1, 1] fails in `act`, the task that reads the bounds from the manifest."""
-    from pi2vec_core.policies import PolicyLoadError
+    from pi2vec_domains.policies import PolicyLoadError
     from tasks.policy import act
 
     source = lerobot if kind == "lerobot" else _own_layout(tmp_path, lerobot)

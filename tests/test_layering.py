@@ -1,9 +1,11 @@
-"""The layers of DESIGN.md, checked on the source: one import direction, left may not import right.
+"""The layers of DESIGN.md, checked on the folders: one import direction, left may not import right.
 
-    pi2vec_core  <-  storage  <-  tasks  <-  flows  <-  deploy  <-  pi2vec_cli
+    pi2vec_core  <-  pi2vec_domains  <-  storage  <-  tasks  <-  flows  <-  deploy  <-  pi2vec_cli
 
-pi2vec_core stays pure (no prefect, duckdb or pyarrow, even with them unavailable), and its method
-modules import no domain: dims come from the data. Every ``import`` in a file counts, lazy ones too.
+The core imports nothing from the folders to its right (so no domain: dims come from the data) and
+stays pure (no prefect, duckdb or pyarrow, even with them unavailable); storage imports no prefect;
+above the domains, a domain is named only through ``pi2vec_domains.registry``. Every ``import`` in
+a file counts, lazy ones too.
 """
 
 import ast
@@ -17,9 +19,8 @@ import pi2vec_core
 ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = ("prefect", "duckdb", "pyarrow")
 CORE = Path(pi2vec_core.__file__).parent
-LAYERS = ("pi2vec_core", "storage", "tasks", "flows", "deploy", "pi2vec_cli")
-METHOD_MODULES = ("successor", "aggregate", "baselines", "encoders", "evaluation", "features", "representation",
-                  "uncertainty", "active_selection", "ranking", "study", "reporting", "seeding", "validation")
+LAYERS = ("pi2vec_core", "pi2vec_domains", "storage", "tasks", "flows", "deploy", "pi2vec_cli")
+DOMAIN_PACKAGES = ("pi2vec_domains.metaworld", "pi2vec_domains.imported")
 
 
 def imported_names(path: Path) -> list[str]:
@@ -51,11 +52,16 @@ def test_every_layer_imports_only_the_layers_below_it():
     assert not storage_prefect, storage_prefect
 
 
-def test_method_modules_import_no_domain():
-    offenders = [f"{module}: {name}" for module in METHOD_MODULES
-                 for name in imported_names(CORE / f"{module}.py") if name.startswith("pi2vec_core.domains")]
+def test_the_layers_are_the_folders_and_nothing_else_holds_code():
+    folders = {p.name for p in ROOT.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+    assert folders == set(LAYERS)
+
+
+def test_above_the_domains_a_domain_is_named_only_through_the_registry():
+    offenders = [f"{path.relative_to(ROOT)} imports {name}" for layer in LAYERS[2:]
+                 for path in (ROOT / layer).rglob("*.py") for name in imported_names(path)
+                 if name.startswith(DOMAIN_PACKAGES)]
     assert not offenders, offenders
-    assert all((CORE / f"{m}.py").is_file() for m in METHOD_MODULES)  # the list names real modules
 
 
 def test_every_core_module_imports_with_the_forbidden_packages_unavailable():
@@ -70,4 +76,4 @@ def test_every_core_module_imports_with_the_forbidden_packages_unavailable():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert len(modules) >= 15 and "pi2vec_core.domains.metaworld.envs" in modules
+    assert len(modules) >= 12 and "pi2vec_core.successor" in modules

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from pi2vec_core.domains.metaworld.collection import rollout
-from pi2vec_core.domains.metaworld.envs import DEFAULT_CAMERAS, EnvConfig, MetaworldEnv, is_blank
-from pi2vec_core.policies import load_policy
+from pi2vec_domains.metaworld.collection import rollout
+from pi2vec_domains.metaworld.envs import DEFAULT_CAMERAS, EnvConfig, MetaworldEnv, is_blank
+from pi2vec_domains.registry import load_policy
 
 
 def first_states(seed, steps=5, render=False, config=EnvConfig(resolution=64)):
@@ -96,7 +96,7 @@ def test_a_camera_policy_is_rolled_out_on_the_frames_it_declares():
 
 
 def test_a_pt2_camera_checkpoint_is_measured_by_the_simulator(tmp_path):
-    from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
+    from pi2vec_domains.metaworld.collection import MetaworldSimulator
     from user_policies import save_camera_policy
 
     path = save_camera_policy(tmp_path / "cam.pt2", seed=0, camera="corner", size=24, state_dim=39, action_dim=4)

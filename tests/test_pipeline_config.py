@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from pi2vec_core.pipeline_config import load_config, parse_config
+from flows.config import load_config, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,8 +5,9 @@ import pytest
 import torch
 from torch import nn
 
-from pi2vec_core.domains.metaworld.experts import ExpertSpec
-from pi2vec_core.policies import PolicyLoadError, load_policies, load_policy, probe_observations
+from pi2vec_domains.metaworld.experts import ExpertSpec
+from pi2vec_domains.policies import PolicyLoadError, probe_observations
+from pi2vec_domains.registry import load_policies, load_policy
 
 
 class Linear(nn.Module):
@@ -104,7 +105,7 @@ def test_bad_expert_specs(spec, message):
 # --- camera-input policies: sidecar inputs, torch.export programs -----------------------------
 
 from user_policies import CameraPolicy, save_camera_policy  # noqa: E402
-from pi2vec_core.policies import images_to_tensor, read_sidecar  # noqa: E402
+from pi2vec_domains.policies import images_to_tensor, read_sidecar  # noqa: E402
 
 
 def camera_batch(rows=5, size=32, state_dim=4, seed=0):

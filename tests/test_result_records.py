@@ -98,7 +98,7 @@ def test_every_torch_and_numpy_load_is_restricted_and_results_go_through_the_sto
         if callee == "torch.load":
             assert keyword(call, "weights_only") == "True", path
         elif callee == "torch.export.load":  # only the checked, repacked archive
-            assert (path, ast.unparse(call.args[0])) == ("pi2vec_core/policies.py", "archive")
+            assert (path, ast.unparse(call.args[0])) == ("pi2vec_domains/policies.py", "archive")
         elif callee in ("np.load", "numpy.load"):
             assert keyword(call, "allow_pickle") in (None, "False"), path  # numpy's default refuses pickles
         elif keyword(call, "result_storage") or keyword(call, "result_serializer"):

@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pi2vec_core.pipeline_config import load_config
-from pi2vec_core.policies import PolicyLoadError, policy_identity
+from flows.config import load_config
+from pi2vec_domains.policies import PolicyLoadError
+from pi2vec_domains.registry import policy_identity
 from pi2vec_core.study import join_blocks
 from storage.arrays import read_matrix
 from storage.catalog import Catalog

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from pi2vec_core.domains.metaworld.collection import rollout
-from pi2vec_core.policies import load_policy
-from pi2vec_core.domains.metaworld.zoo import BCRun, ZooConfig, make_zoo
+from pi2vec_domains.metaworld.collection import rollout
+from pi2vec_domains.registry import load_policy
+from pi2vec_domains.metaworld.zoo import BCRun, ZooConfig, make_zoo
 from storage.zoo import read_zoo, write_zoo
 
 SMALL = ZooConfig(
@@ -58,8 +58,8 @@ def test_read_zoo_of_an_empty_directory_says_what_to_do(tmp_path):
 def test_a_camera_zoo_is_one_family_of_pt2_checkpoints_the_pipeline_and_simulator_accept(tmp_path):
     import json
 
-    from pi2vec_core.domains.metaworld.camera_zoo import CameraBCRun, CameraZooConfig, make_camera_zoo
-    from pi2vec_core.domains.metaworld.collection import MetaworldSimulator
+    from pi2vec_domains.metaworld.camera_zoo import CameraBCRun, CameraZooConfig, make_camera_zoo
+    from pi2vec_domains.metaworld.collection import MetaworldSimulator
 
     config = CameraZooConfig(task="button-press-v3", camera="topview", resolution=16, demos=2, demo_horizon=20,
                              runs=(CameraBCRun(4, 2, 2, 0, (5, 60)),), untrained=1)

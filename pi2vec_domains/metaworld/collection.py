@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pi2vec_core.domains.metaworld.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
-from pi2vec_core.domains import STATE_INPUT, camera_of, image_input
-from pi2vec_core.policies import load_policy
+from pi2vec_domains.metaworld.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
+from pi2vec_domains.protocol import STATE_INPUT, camera_of, image_input
+from pi2vec_domains.metaworld.experts import load_metaworld_policy as load_policy
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Black-box policies: checkpoint files (torch.export ``.pt2`` or TorchScript) and scripted experts.
+"""Black-box policies from checkpoint files (torch.export ``.pt2`` or TorchScript), any domain's.
 
 Two input forms:
 - state-only shorthand: ``forward(state)`` takes float32 ``[B, D]`` and returns ``[B, A]``;
@@ -9,8 +9,8 @@ Two input forms:
 Every policy answers ``act_on(batch)``: ``batch`` maps input names to dataset arrays (state
 float32 [B, D], frames uint8 [B, H, W, 3] at the dataset's size, resized here to the declared one).
 
-A policy's identity is the sha256 of its bytes (checkpoint) or of its spec string (expert), never
-its file name. Loading validates a checkpoint on a probe batch (drawn from the dataset when the
+A policy's identity is the sha256 of its bytes, never its file name (scripted experts, named by
+spec strings, are Metaworld's: ``pi2vec_domains.registry`` dispatches). Loading validates a checkpoint on a probe batch (drawn from the dataset when the
 caller has one), so a broken or mismatched file fails at load with a message naming it.
 """
 
@@ -29,13 +29,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from pi2vec_core.checkpoint_archive import (UnreadableArchiveError, UnsafeArchiveError, checked_export_archive,
+from pi2vec_domains.checkpoint_archive import (UnreadableArchiveError, UnsafeArchiveError, checked_export_archive,
                                             forbid_unrestricted_torch_unpickling)
-from pi2vec_core.domains import IMAGE_PREFIX, STATE_INPUT, camera_of
+from pi2vec_domains.protocol import IMAGE_PREFIX, STATE_INPUT, camera_of
 
 forbid_unrestricted_torch_unpickling()  # a checkpoint, cache record or weights file never runs a pickle's code
 
-EXPERT_PREFIX = "expert:"
 ACTION_TOLERANCE = 1e-4
 PROBE_BATCH = 8
 METAWORLD_OBSERVATION_DIM, METAWORLD_ACTION_DIM = 39, 4  # the shorthand's sizes when no dataset is given
@@ -297,45 +296,9 @@ def validate_policy(policy: Policy, label: str, probe: Mapping[str, np.ndarray],
                 f"[{low:g}, {high:g}]: end the network with tanh or a clamp")
 
 
-def is_expert_spec(reference: str | Path) -> bool:
-    return isinstance(reference, str) and reference.startswith(EXPERT_PREFIX)
-
-
-def policy_identity(reference: str | Path) -> str:
-    """sha256 of a checkpoint's bytes, or of an expert spec's canonical form (no loading)."""
-    if is_expert_spec(reference):
-        from pi2vec_core.domains.metaworld.experts import ExpertSpec
-
-        return hashlib.sha256(ExpertSpec.parse(reference).canonical().encode()).hexdigest()
-    path = Path(reference)
+def checkpoint_identity(path: str | Path) -> str:
+    """sha256 of a checkpoint's bytes (no loading)."""
+    path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint {str(path)!r} does not exist: check the path")
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def load_policy(reference: str | Path, probe: Mapping[str, np.ndarray] | None = None, action_dim: int | None = None,
-                action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> Policy:
-    """A policy from a checkpoint path or an ``expert:`` spec string (Metaworld), validated."""
-    if is_expert_spec(reference):
-        from pi2vec_core.domains.metaworld.experts import ExpertPolicy, ExpertSpec
-
-        policy = ExpertPolicy(ExpertSpec.parse(reference))
-        validate_policy(policy, reference, probe if probe is not None else default_probe(policy.inputs),
-                        action_dim, action_bounds)
-        return policy
-    return load_checkpoint(reference, probe, action_dim, action_bounds)
-
-
-def load_policies(references) -> tuple[dict[str, Policy], dict[str, str]]:
-    """Load many policies; a bad one is reported, the others still load.
-
-    Returns:
-      (loaded: reference -> Policy, errors: reference -> message).
-    """
-    loaded, errors = {}, {}
-    for reference in references:
-        try:
-            loaded[str(reference)] = load_policy(reference)
-        except (FileNotFoundError, ValueError) as error:
-            errors[str(reference)] = str(error)
-    return loaded, errors

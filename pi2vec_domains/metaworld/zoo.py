@@ -15,9 +15,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig, collect_demonstrations
-from pi2vec_core.domains.metaworld.envs import ACTION_DIM, OBSERVATION_DIM, check_task
-from pi2vec_core.domains.metaworld.experts import ExpertSpec
+from pi2vec_domains.metaworld.collection import DatasetConfig, collect_demonstrations
+from pi2vec_domains.metaworld.envs import ACTION_DIM, OBSERVATION_DIM, check_task
+from pi2vec_domains.metaworld.experts import ExpertSpec
 from pi2vec_core.seeding import seeded
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pi2vec_core.domains import DatasetSpec, EpisodeChunk
+from pi2vec_domains.protocol import DatasetSpec, EpisodeChunk
 
 
 class DatasetImportError(ValueError):

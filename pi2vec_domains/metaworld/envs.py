@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pi2vec_core.domains.metaworld import ACTION_DIM, OBSERVATION_DIM  # noqa: F401  (re-exported)
+from pi2vec_domains.metaworld import ACTION_DIM, OBSERVATION_DIM  # noqa: F401  (re-exported)
 
 DEBIAN_GL_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri", "osmesa": "libosmesa6"}
 DEFAULT_CAMERAS = ("corner", "corner2", "topview")  # left, right, top: the paper's three views
@@ -113,7 +113,7 @@ class MultiViewRenderer:
             raise RenderingUnavailable(
                 "no offscreen OpenGL backend: install the Debian packages "
                 f"{DEBIAN_GL_PACKAGES['egl']} (EGL) or {DEBIAN_GL_PACKAGES['osmesa']} (OSMesa), and set MUJOCO_GL=egl if mujoco is "
-                "imported before pi2vec_core.domains.metaworld.envs"
+                "imported before pi2vec_domains.metaworld.envs"
             )
         known = [model.camera(i).name for i in range(model.ncam)]
         unknown = [c for c in cameras if c not in known]

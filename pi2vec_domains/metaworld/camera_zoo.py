@@ -18,10 +18,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from pi2vec_core.domains import STATE_INPUT, image_input
-from pi2vec_core.domains.metaworld import ACTION_DIM, OBSERVATION_DIM
-from pi2vec_core.domains.metaworld.collection import DatasetConfig, Episode, collect_demonstrations
-from pi2vec_core.domains.metaworld.envs import check_task
+from pi2vec_domains.protocol import STATE_INPUT, image_input
+from pi2vec_domains.metaworld import ACTION_DIM, OBSERVATION_DIM
+from pi2vec_domains.metaworld.collection import DatasetConfig, Episode, collect_demonstrations
+from pi2vec_domains.metaworld.envs import check_task
 from pi2vec_core.seeding import seeded
 
 

@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
-from pi2vec_core.domains.metaworld.collection import DatasetConfig
+from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.study import ANSWERS, PREDICTORS
 from pi2vec_core.successor import SFConfig
-from pi2vec_core.domains.metaworld.zoo import BCRun, ZooConfig
+from pi2vec_domains.registry import BCRun, ZooConfig
 
 
 @dataclass(frozen=True)

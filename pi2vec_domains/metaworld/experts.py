@@ -8,14 +8,17 @@ same action, so acting on a dataset is reproducible and cacheable.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from urllib.parse import parse_qsl
 
 import numpy as np
 
-from pi2vec_core.domains import STATE_INPUT
-from pi2vec_core.domains.metaworld import ACTION_DIM, OBSERVATION_DIM
-from pi2vec_core.domains.metaworld.envs import check_task, scripted_expert
+from pi2vec_domains.policies import Policy, default_probe, load_checkpoint, validate_policy
+from pi2vec_domains.protocol import STATE_INPUT
+from pi2vec_domains.metaworld import ACTION_DIM, OBSERVATION_DIM
+from pi2vec_domains.metaworld.envs import check_task, scripted_expert
 
 EXPERT_PREFIX = "expert:"
 
@@ -73,3 +76,20 @@ class ExpertPolicy:
     def _noise(self, observation: np.ndarray) -> np.ndarray:
         digest = hashlib.blake2b(observation.tobytes(), digest_size=8, key=str(self.spec.seed).encode()).digest()
         return np.random.default_rng(int.from_bytes(digest, "little")).standard_normal(ACTION_DIM)
+
+
+def expert_identity(spec: str) -> str:
+    """sha256 of an expert spec's canonical form (no loading)."""
+    return hashlib.sha256(ExpertSpec.parse(spec).canonical().encode()).hexdigest()
+
+
+def load_metaworld_policy(reference: str | Path, probe: Mapping[str, np.ndarray] | None = None,
+                          action_dim: int | None = None,
+                          action_bounds: tuple[float, float] | None = (-1.0, 1.0)) -> Policy:
+    """A policy from an ``expert:`` spec string or a checkpoint path, validated on ``probe``."""
+    if not (isinstance(reference, str) and reference.startswith(EXPERT_PREFIX)):
+        return load_checkpoint(reference, probe, action_dim, action_bounds)
+    policy = ExpertPolicy(ExpertSpec.parse(reference))
+    validate_policy(policy, reference, probe if probe is not None else default_probe(policy.inputs),
+                    action_dim, action_bounds)
+    return policy
