@@ -34,7 +34,7 @@ from pi2vec_domains.policies import declared_inputs, read_sidecar
 from pi2vec_domains.registry import is_expert_spec, policy_identity
 from pi2vec_core.stopping import stop_on_interrupt
 from storage.catalog import Catalog
-from storage.files import ensure_store, sha256_json, store_lock
+from storage.files import ensure_store, resolve_in_store, sha256_json, store_lock
 from tasks.common import in_store
 from tasks.data import build_zoo, collect_dataset, measure_return, open_imported, verify
 from tasks.evaluate import evaluate, recommend
@@ -128,16 +128,21 @@ def domain_stage(store: str, config: PipelineConfig, refresh: bool, declared: di
     for key, value in results.items():
         if isinstance(value, Exception):
             raise value
-    dataset = results["dataset"]
+    dataset = {**results["dataset"], "path": str(resolve_in_store(store, results["dataset"]["path"]))}
     if config.imported is None:
         checked = ledger.settle({"verify": submit_uncached(verify, dataset_path=dataset["path"])})["verify"]
         if isinstance(checked, Exception):
             raise checked
-    members = [{**m, "kind": m["metadata"].get("kind", "zoo"), "measure": True, "setting": config.setting}
-               for m in results.get("zoo", [])]
+    members = [{**m, "reference": located_reference(store, m["reference"]), "kind": m["metadata"].get("kind", "zoo"),
+                "measure": True, "setting": config.setting} for m in results.get("zoo", [])]
     for checkpoint in config.checkpoints:
         members.append(checkpoint_member(checkpoint, config.setting, declared))
     return dataset, members, ledger.summary()
+
+
+def located_reference(store: str, reference: str) -> str:
+    """A zoo member's reference as the zoo task records it (store-relative) made a path here; specs as they are."""
+    return reference if is_expert_spec(reference) else str(resolve_in_store(store, reference))
 
 
 def checkpoint_member(checkpoint: str, base_setting: str, declared: dict[str, list[float]]) -> dict:

@@ -131,3 +131,16 @@ def store_lock(store: str | Path, on_wait=None) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def store_relative(store: str | Path, path: str | Path) -> str:
+    """``path`` relative to the store when it lies inside it (what task results record: a moved or copied
+    store keeps its cache), else ``path`` unchanged."""
+    resolved, root = Path(path).resolve(), Path(store).resolve()
+    return resolved.relative_to(root).as_posix() if resolved.is_relative_to(root) else str(path)
+
+
+def resolve_in_store(store: str | Path, path: str | Path) -> Path:
+    """A path recorded by ``store_relative``, resolved against the store it now lives in."""
+    path = Path(path)
+    return path if path.is_absolute() else Path(store) / path

@@ -1,6 +1,6 @@
 """What every pipeline task shares: the content-addressed cache policy and persisted results.
 
-A task's cache key = its inputs (content hashes, configs, paths) + the code it runs: its own
+A task's cache key = its inputs (content hashes and configs; not locations) + the code it runs: its own
 definition, the helpers it calls and the project modules in its import closure
 (tasks/code_digest.py). Results are persisted under ``<store>/prefect-results`` as plain JSON
 (tasks/result_records.py: a store holds data, not code), so a cache hit survives across
@@ -14,7 +14,7 @@ import re
 from pathlib import Path
 
 from prefect import Task
-from prefect.cache_policies import INPUTS, CacheKeyFnPolicy
+from prefect.cache_policies import CacheKeyFnPolicy, Inputs
 from prefect.settings import PREFECT_API_URL
 
 from tasks.code_digest import code_digest
@@ -28,7 +28,11 @@ def task_code_key(context, parameters) -> str:
     return code_digest(context.task.fn)
 
 
-CONTENT_CACHE = INPUTS + CacheKeyFnPolicy(cache_key_fn=task_code_key)
+# Where things are is not what they are: these inputs name locations (the store, a dataset directory, a
+# checkpoint file) whose content another input already hashes (dataset_sha, policy_id, inputs_key), and
+# results record store-relative paths, so a moved or copied store keeps every cache entry.
+LOCATION_INPUTS = ["store", "dataset_path", "reference"]
+CONTENT_CACHE = Inputs(exclude=LOCATION_INPUTS) + CacheKeyFnPolicy(cache_key_fn=task_code_key)
 
 
 _SAVED_RESULT_FILES: dict[tuple[str, str], StoreResultFiles] = {}

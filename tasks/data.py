@@ -9,12 +9,12 @@ from __future__ import annotations
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from pi2vec_domains.registry import DatasetConfig, simulator_for
+from pi2vec_domains.registry import DatasetConfig, is_expert_spec, simulator_for
 from pi2vec_domains.registry import ZooConfig, make_zoo
 from storage.collected_datasets import write_dataset
 from storage.datasets import dataset_spec, read_manifest, verify_dataset
 from storage.import_names import imported_dataset_path
-from storage.files import sha256_json
+from storage.files import sha256_json, store_relative
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress
 
@@ -26,13 +26,15 @@ def collect_dataset(store: str, dataset: dict) -> dict:
     total = len(config.tasks) * config.episodes_per_task
     progress = Progress("collect-dataset", total, "episodes collected")
     path = write_dataset(store, config, progress=progress.update)
-    return dataset_ref(path, list(config.cameras))
+    return dataset_ref(path, list(config.cameras), store)
 
 
-def dataset_ref(path, cameras: list[str]) -> dict:
+def dataset_ref(path, cameras: list[str], store: str | None = None) -> dict:
+    """The dataset as a record; ``path`` relative to ``store`` when given (storage.files.resolve_in_store)."""
     manifest = read_manifest(path)
-    ref = {"path": str(path), "key": manifest["key"], "sha": sha256_json(manifest["files"]), "rows": manifest["rows"],
-           "cameras": cameras, "spec": dataset_spec(manifest).to_dict()}
+    ref = {"path": store_relative(store, path) if store else str(path), "key": manifest["key"],
+           "sha": sha256_json(manifest["files"]), "rows": manifest["rows"], "cameras": cameras,
+           "spec": dataset_spec(manifest).to_dict()}
     lossy = {c: f["encoding"] for c, f in (manifest.get("frames") or {}).items() if f.get("lossy") and c in cameras}
     if lossy:  # the report says so (absent otherwise, so collected datasets keep their cache keys)
         ref["lossy_frames"] = lossy
@@ -48,7 +50,7 @@ def open_imported(store: str, name: str, cameras: list[str]) -> dict:
     if unknown:
         raise ValueError(f"dataset.cameras lists {unknown}, which dataset {name!r} does not have "
                          f"(it has {sorted(spec.cameras)})")
-    return dataset_ref(path, list(cameras) or sorted(spec.cameras))
+    return dataset_ref(path, list(cameras) or sorted(spec.cameras), store)
 
 
 @task(name="verify-dataset", cache_policy=NO_CACHE)
@@ -65,7 +67,9 @@ def build_zoo(store: str, zoo: dict) -> list[dict]:
     directory = zoo_directory(store, config)
     if not (directory / "zoo.json").is_file():
         write_zoo(directory, make_zoo(config), zoo)
-    return [{"name": m.name, "reference": m.reference, "metadata": m.metadata} for m in read_zoo(directory)]
+    return [{"name": m.name, "metadata": m.metadata,
+             "reference": m.reference if is_expert_spec(m.reference) else store_relative(store, m.reference)}
+            for m in read_zoo(directory)]
 
 
 @task(name="measure-return")

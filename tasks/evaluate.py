@@ -16,6 +16,7 @@ from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
+from storage.files import resolve_in_store
 from tasks.common import artifact_key
 from tasks.ranking import (
     ACTIONS,
@@ -75,10 +76,10 @@ def evaluate(
     if "fqe" in baselines:
         unfitted[FQE] = matrix(baselines["fqe"], measured)[:, 0]
     if evaluation.get("offline", True) and labels:
-        steps = read_steps(dataset["path"])
+        steps = read_steps(resolve_in_store(store, dataset["path"]))
         t = transition_rows(steps["is_last"])
         for encoder, variant in labels:
-            phi = read_matrix(features[f"{encoder}/{variant}"]["path"], "phi")
+            phi = read_matrix(resolve_in_store(store, features[f"{encoder}/{variant}"]["path"]), "phi")
             weights, intercept = fit_reward_weights(transition_features(phi[t], phi[t + 1], variant), steps["reward"][t])
             unfitted[f"offline {psi_name(f'{encoder}/{variant}')[6:]}"] = offline_values(
                 fitted[psi_name(f"{encoder}/{variant}")], weights, intercept, gamma

@@ -12,7 +12,7 @@ from pi2vec_core.features import PCAConfig, fit_pca
 from pi2vec_core.stopping import raise_if_stop_requested
 from storage.arrays import read_matrix, write_matrix
 from storage.datasets import iter_image_batches, read_manifest, read_steps
-from storage.files import sha256_json
+from storage.files import resolve_in_store, sha256_json, store_relative
 from tasks.progress import Progress
 
 STATE_VIEW = "state"
@@ -44,13 +44,13 @@ def encode_view(store: str, dataset_path: str, dataset_sha: str, encoder: dict, 
         phi = np.concatenate(chunks)
         fingerprint = model.fingerprint
     sha = write_matrix(out, phi, "phi", {"encoder": fingerprint, "view": view, "dataset": manifest["key"]})
-    return {"path": str(out), "sha": sha, "fingerprint": fingerprint, "dim": int(phi.shape[1])}
+    return {"path": store_relative(store, out), "sha": sha, "fingerprint": fingerprint, "dim": int(phi.shape[1])}
 
 
 @task(name="prepare-features")
 def prepare_features(store: str, dataset_key: str, encoder: dict, views: list[dict], pca_components: int | None) -> dict:
     """Sum the views' φ (π2vec §3.1), then project with one PCA fitted on this dataset."""
-    phi = sum(read_matrix(v["path"], "phi") for v in views)
+    phi = sum(read_matrix(resolve_in_store(store, v["path"]), "phi") for v in views)
     projection = None
     if pca_components is not None and pca_components < phi.shape[1]:
         projection = fit_pca(phi, PCAConfig(components=min(pca_components, len(phi))))
@@ -58,4 +58,4 @@ def prepare_features(store: str, dataset_key: str, encoder: dict, views: list[di
     suffix = f"pca{projection.components.shape[0]}" if projection is not None else "full"
     out = features_directory(store, dataset_key, encoder) / f"phi-{suffix}.parquet"
     sha = write_matrix(out, phi, "phi", {"views": ",".join(v["sha"][:12] for v in views)})
-    return {"path": str(out), "sha": sha, "dim": int(phi.shape[1])}
+    return {"path": store_relative(store, out), "sha": sha, "dim": int(phi.shape[1])}

@@ -20,7 +20,7 @@ from pi2vec_core.successor import SFConfig, model_checkpoint
 from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
 from storage.datasets import dataset_spec, input_batches, read_manifest, read_steps
-from storage.files import atomic_file, sha256_json
+from storage.files import atomic_file, resolve_in_store, sha256_json, store_relative
 
 
 ACT_BATCH = 256  # rows per forward pass: bounds the decoded frames in memory
@@ -50,7 +50,7 @@ def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_s
     if not np.isfinite(actions).all():
         raise ValueError(f"policy {reference!r} returned NaN/inf actions on dataset states: the checkpoint is broken")
     out = Path(store) / "actions" / policy_id / f"{manifest['key']}{'-' + inputs_key[:12] if inputs_key else ''}.parquet"
-    return {"path": str(out), "sha": write_matrix(out, actions, "action", {"policy": policy_id})}
+    return {"path": store_relative(store, out), "sha": write_matrix(out, actions, "action", {"policy": policy_id})}
 
 
 def _dataset_arrays(dataset_path: str, canonical: dict):
@@ -69,14 +69,14 @@ def train_psi(
     config = SFConfig.from_dict(successor)
     steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
     with training_slot():  # the body runs only on a cache miss
-        phi = read_matrix(features["path"], "phi")
-        result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(actions["path"], "action"),
+        phi = read_matrix(resolve_in_store(store, features["path"]), "phi")
+        result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(resolve_in_store(store, actions["path"]), "action"),
                                  variant, config, canonical_rows, steps.get("is_terminal"), steps.get("final_step"))
     key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
         torch.save(model_checkpoint(result.model), handle)
-    return {"psi": [float(v) for v in psi], "sf_key": key, "sf_path": str(out), "steps": result.steps,
+    return {"psi": [float(v) for v in psi], "sf_key": key, "sf_path": store_relative(store, out), "steps": result.steps,
             "stopped_early": result.stopped_early}
 
 
@@ -91,7 +91,7 @@ def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, a
     inputs = (observations - statistics.mean) / statistics.std
     with training_slot():
         value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
-                                 read_matrix(actions["path"], "action"), config, canonical_rows,
+                                 read_matrix(resolve_in_store(store, actions["path"]), "action"), config, canonical_rows,
                                  steps.get("is_terminal"), steps.get("final_step"))
     return {"value": value}
 
@@ -112,7 +112,8 @@ def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, 
         for label, trained in branch["psi"].items():
             encoder, variant = label.split("/")
             psi.append((pid, encoder, variant, trained["sf_key"], trained["psi"]))
-        vector = policy_actions_representation(read_matrix(branch["actions"]["path"], "action"), canonical_rows)
+        vector = policy_actions_representation(read_matrix(resolve_in_store(store, branch["actions"]["path"]), "action"),
+                                               canonical_rows)
         baselines.append((pid, "actions", vector.tolist()))
         if branch["fqe"] is not None:
             baselines.append((pid, "fqe", [branch["fqe"]["value"]]))

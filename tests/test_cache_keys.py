@@ -175,6 +175,18 @@ def test_editing_the_psi_trainer_reruns_every_train_psi_and_nothing_upstream(pro
         assert completed(states, task) == 0, (task, states[task])
 
 
+def test_a_moved_store_is_all_cache_hits(project, store, first_run, cold_env, tmp_path):
+    """Cache keys hold no location and results record store-relative paths: move the store, rerun, nothing runs."""
+    moved = tmp_path / "moved store"
+    shutil.move(store, moved)
+    try:
+        states = cli_run(project, moved, cold_env)
+    finally:
+        shutil.move(moved, store)
+    for task in UPSTREAM_OF_PSI + ("train-psi", "train-fqe"):
+        assert completed(states, task) == 0 and states[task].get("Cached", 0) > 0, (task, states.get(task))
+
+
 def test_a_temporary_server_that_cannot_start_in_time_is_a_clear_error(project, tmp_path, cold_env):
     env = {**cold_env, "PI2VEC_SERVER_STARTUP_TIMEOUT": "0.01", "PYTHONPATH": str(project),
            "PREFECT_HOME": str(tmp_path / "home")}

@@ -369,7 +369,7 @@ def test_actions_far_outside_the_data_fail_the_policy_for_every_format(tmp_path,
     torch.jit.script(ConstantPolicy(0.5, 2)).save(str(fine))
     with pytest.raises(PolicyLoadError, match=r"returns actions in \[5, 5\], outside"):
         act.fn(str(tmp_path / "store"), str(bad), "p-bad", result["path"], "sha")
-    assert Path(act.fn(str(tmp_path / "store"), str(fine), "p-fine", result["path"], "sha")["path"]).is_file()
+    assert (tmp_path / "store" / act.fn(str(tmp_path / "store"), str(fine), "p-fine", result["path"], "sha")["path"]).is_file()
 
 
 def _completed_run(store: Path, run_id: str, dataset_key: str, setting: str = "robot") -> None:

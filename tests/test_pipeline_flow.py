@@ -76,7 +76,9 @@ def test_rerun_is_all_cache_hits(store, first):
 def test_a_crafted_or_truncated_cache_record_is_a_miss_and_never_runs(store, first, tmp_path):
     """A store holds data, not code: a record naming pickle is ignored (the task reruns), as is a truncated one."""
     records = {path: json.loads(path.read_bytes()) for path in (store / "prefect-results").iterdir()}
-    act_records = sorted(path for path, record in records.items() if "/actions/" in record["result"])
+    results = {path: json.loads(record["result"]) for path, record in records.items()}
+    act_records = sorted(path for path, result in results.items()
+                         if isinstance(result, dict) and str(result.get("path")).startswith("actions/"))
     crafted, truncated = act_records[:2]
     marker = tmp_path / "payload-ran"
     record = records[crafted]

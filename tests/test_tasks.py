@@ -12,6 +12,7 @@ from pi2vec_domains.registry import policy_identity
 from pi2vec_core.study import join_blocks
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
+from storage.files import resolve_in_store
 from tasks.data import build_zoo, collect_dataset, measure_return
 from tasks.evaluate import evaluate, recommend
 from tasks.features import encode_view, prepare_features
@@ -28,14 +29,20 @@ def store(tmp_path_factory):
     return str(tmp_path_factory.mktemp("store"))
 
 
+def located(store, record: dict, key: str = "path") -> dict:
+    """A task's record with its store-relative path resolved (what the flow does)."""
+    return {**record, key: str(resolve_in_store(store, record[key]))}
+
+
 @pytest.fixture(scope="module")
 def dataset(store):
-    return collect_dataset.fn(store, CONFIG.dataset.to_dict())
+    return located(store, collect_dataset.fn(store, CONFIG.dataset.to_dict()))
 
 
 @pytest.fixture(scope="module")
 def zoo(store):
-    return build_zoo.fn(store, CONFIG.zoo.to_dict())
+    return [m if m["reference"].startswith("expert:") else located(store, m, "reference")
+            for m in build_zoo.fn(store, CONFIG.zoo.to_dict())]
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +64,7 @@ def acted(store, dataset, zoo):
 def test_collect_dataset_returns_path_key_and_content_hash(store, dataset):
     assert Path(dataset["path"]).is_dir() and dataset["rows"] == 4 * 13
     again = collect_dataset.fn(store, CONFIG.dataset.to_dict())  # reuses the verified copy
-    assert again == dataset
+    assert located(store, again) == dataset and not Path(again["path"]).is_absolute()  # a movable record
 
 
 def test_build_zoo_writes_members_with_references(zoo):
@@ -73,14 +80,14 @@ def test_measure_return_of_the_expert_beats_the_random_policy(zoo):
     assert expert["mean_return"] > random["mean_return"]
 
 
-def test_encode_and_prepare_features_write_parquet(features, dataset):
-    phi = read_matrix(features["random"]["path"], "phi")
+def test_encode_and_prepare_features_write_parquet(store, features, dataset):
+    phi = read_matrix(resolve_in_store(store, features["random"]["path"]), "phi")
     assert phi.shape == (dataset["rows"], 4) and features["state"]["dim"] == 4
     assert np.isfinite(phi).all()
 
 
 def test_act_writes_actions_and_rejects_a_bad_checkpoint(store, dataset, acted, tmp_path):
-    actions = read_matrix(next(iter(acted.values()))["path"], "action")
+    actions = read_matrix(resolve_in_store(store, next(iter(acted.values()))["path"]), "action")
     assert actions.shape == (dataset["rows"], 4) and np.abs(actions).max() <= 1
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"")
@@ -100,7 +107,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
         trained = {f"{name}/{variant}": train_psi.fn(store, pid, dataset["path"], dataset["sha"], features[name],
                                                       acted[member["name"]], variant, successor, CANONICAL)
                    for name in features for variant in ("phi", "delta")}
-        assert len(trained["state/phi"]["psi"]) == 4 and Path(trained["state/phi"]["sf_path"]).is_file()
+        assert len(trained["state/phi"]["psi"]) == 4 and resolve_in_store(store, trained["state/phi"]["sf_path"]).is_file()
         fqe = train_fqe.fn(store, pid, dataset["path"], dataset["sha"], acted[member["name"]], successor, CANONICAL)
         assert np.isfinite(fqe["value"])
         branches.append({"policy_id": pid, "actions": acted[member["name"]], "psi": trained, "fqe": fqe})
