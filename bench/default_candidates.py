@@ -24,7 +24,7 @@ from scipy.optimize import nnls
 
 from pi2vec_core.evaluation import (RegressionConfig, best_phi_cross_validate, collect_folds, cross_validate,
                                     cv_splits, fit_regressor)
-from pi2vec_core.study import JOINED, StudyConfig, gp_answer_cross_validate, join_blocks, with_joined
+from pi2vec_core.study import JOINED, PAPER_ANSWER, StudyConfig, gp_answer_cross_validate, join_blocks, with_joined
 from pi2vec_core.uncertainty import Evidence
 
 DECIDE = ("assembly-v3", "button-press-v3")
@@ -86,7 +86,7 @@ def candidates(values: np.ndarray, reps: dict[str, np.ndarray], repeats: int, se
         matrix = join_blocks([reps[n] for n in sorted(reps)])
         return fit_regressor(matrix[train], values[train], ridge).predict(matrix[test])
 
-    study = StudyConfig(FOLDS, repeats, seed)
+    study = StudyConfig(FOLDS, repeats, seed, **PAPER_ANSWER)
 
     def gp_answer(pool):  # the product's code path for evaluation.predictor = "gp"
         return gp_answer_cross_validate({n: joined[n] for n in pool}, Evidence(np.ones(len(values), int), values), study)

@@ -23,7 +23,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
-from pi2vec_core.study import ANSWERS, PREDICTORS
+from pi2vec_core.study import DEFAULT_ANSWER, DEFAULT_PREDICTOR, StudyConfig, check_answer
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
 
@@ -99,9 +99,8 @@ class EvaluationConfig:
     canonical_seed: int = 0
     canonical_states: str = "uniform"
     alpha: float = 1.0
-    # Chosen on the camera-policy study's assembly and button-press settings (docs/RESULTS.md).
-    answer: str = "best-joined"
-    predictor: str = "gp"
+    answer: str = DEFAULT_ANSWER
+    predictor: str = DEFAULT_PREDICTOR
     fqe: bool = True
     offline: bool = True
 
@@ -112,12 +111,14 @@ class EvaluationConfig:
             raise ValueError(f"evaluation.repeats={self.repeats}: must be at least 1")
         if self.alpha < 0:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
-        if self.answer not in ANSWERS:
-            raise ValueError(f"evaluation.answer={self.answer!r}: choose one of {sorted(ANSWERS)}")
-        if self.predictor not in PREDICTORS:
-            raise ValueError(f"evaluation.predictor={self.predictor!r}: choose one of {list(PREDICTORS)}")
+        check_answer(self.answer, self.predictor, "evaluation.")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
+
+    @property
+    def study(self) -> StudyConfig:
+        """The cross-validation and answer settings, as the method takes them."""
+        return StudyConfig(self.folds, self.repeats, self.seed, self.alpha, self.answer, self.predictor)
 
     @property
     def canonical(self) -> dict:

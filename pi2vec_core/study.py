@@ -40,6 +40,11 @@ ANSWERS = {
 # What predicts the returns from the chosen representation: the paper's ridge, or the posterior
 # mean of the GP that already gives the intervals (nonlinear, on standardised features).
 PREDICTORS = ("ridge", "gp")
+# The one set of defaults (the pipeline's [evaluation] config takes these too): the product's answer,
+# chosen on the camera-policy study's assembly and button-press settings (docs/RESULTS.md). The
+# paper's BEST-φ is PAPER_ANSWER.
+DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-joined", "gp"
+PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 
 
 @dataclass(frozen=True)
@@ -51,14 +56,19 @@ class StudyConfig:
     repeats: int = 10
     seed: int = 0
     alpha: float = 1.0
-    answer: str = "best-phi"
-    predictor: str = "ridge"
+    answer: str = DEFAULT_ANSWER
+    predictor: str = DEFAULT_PREDICTOR
 
     def __post_init__(self) -> None:
-        if self.answer not in ANSWERS:
-            raise ValueError(f"answer={self.answer!r}: choose one of {sorted(ANSWERS)}")
-        if self.predictor not in PREDICTORS:
-            raise ValueError(f"predictor={self.predictor!r}: choose one of {PREDICTORS}")
+        check_answer(self.answer, self.predictor)
+
+
+def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
+    """Raise ValueError naming the (prefixed) key when the answer rule or predictor is unknown."""
+    if answer not in ANSWERS:
+        raise ValueError(f"{prefix}answer={answer!r}: choose one of {sorted(ANSWERS)}")
+    if predictor not in PREDICTORS:
+        raise ValueError(f"{prefix}predictor={predictor!r}: choose one of {list(PREDICTORS)}")
 
 
 def answer_row(answer: str, predictor: str = "ridge") -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from prefect import task
 from prefect.artifacts import create_markdown_artifact
@@ -31,6 +33,7 @@ from tasks.ranking import (
 )
 
 CALIBRATION_REPEATS = 3
+STUDY_FIELDS = tuple(f.name for f in dataclasses.fields(StudyConfig))
 
 
 @task(name="evaluate")
@@ -84,8 +87,7 @@ def evaluate(
             unfitted[f"offline {psi_name(f'{encoder}/{variant}')[6:]}"] = offline_values(
                 fitted[psi_name(f"{encoder}/{variant}")], weights, intercept, gamma
             )
-    config = StudyConfig(evaluation["folds"], evaluation["repeats"], evaluation["seed"], evaluation["alpha"],
-                         evaluation.get("answer", "best-phi"), evaluation.get("predictor", "ridge"))
+    config = StudyConfig(**{k: evaluation[k] for k in STUDY_FIELDS if k in evaluation})  # else the defaults
     psi_names = tuple(psi_name(f"{e}/{v}") for e, v in labels)
     fitted, new, candidates = answer_pool(fitted, new, psi_names, config.answer)
     counts, _, episode_variance = measurement_evidence(catalog, setting, measured)

@@ -7,7 +7,7 @@ import pytest
 from pi2vec_core.evaluation import cross_validate, select_representation
 from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
-from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, StudyConfig, answer_pool, answer_row, join_blocks,
+from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, StudyConfig, answer_pool, answer_row, join_blocks,
                                rank_new_policies, run_study, with_joined)
 
 
@@ -93,7 +93,7 @@ def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representatio
     psi = {"π2vec state": rng.normal(size=(15, 3)), "π2vec random": rng.normal(size=(15, 3))}
     fitted = {ACTIONS: actions[:12], **{n: p[:12] for n, p in psi.items()}}
     new = {ACTIONS: actions[12:], **{n: p[12:] for n, p in psi.items()}}
-    config = StudyConfig(folds=3, repeats=2, answer="best-joined")
+    config = StudyConfig(folds=3, repeats=2, answer="best-joined", predictor="ridge")
     fitted, new, candidates = answer_pool(fitted, new, tuple(psi), config.answer)
     results = run_study(values[:12], fitted, tuple(psi), {}, config, candidates)
     assert answer_row("best-joined") in results and BEST_PHI in results
@@ -112,8 +112,8 @@ def test_gp_predictor_fits_a_nonlinear_return_the_ridge_cannot_and_ranks_by_its_
     measured = np.r_[0:15:2, 1:15:4]  # 11 measured, 4 new
     new = np.setdiff1d(np.arange(15), measured)
     fitted, fresh = {"π2vec a": x[measured]}, {"π2vec a": x[new]}
-    ridge = run_study(values[measured], fitted, (), {}, StudyConfig(folds=3, repeats=3), ("π2vec a",))
-    gp_config = StudyConfig(folds=3, repeats=3, predictor="gp")
+    ridge = run_study(values[measured], fitted, (), {}, StudyConfig(folds=3, repeats=3, **PAPER_ANSWER), ("π2vec a",))
+    gp_config = StudyConfig(folds=3, repeats=3, answer="best-phi", predictor="gp")
     gp = run_study(values[measured], fitted, (), {}, gp_config, ("π2vec a",))
     row = answer_row("best-phi", "gp")
     assert row == "π2vec answer (best-phi, GP mean)" and BEST_PHI not in gp
@@ -124,9 +124,14 @@ def test_gp_predictor_fits_a_nonlinear_return_the_ridge_cannot_and_ranks_by_its_
     assert [r.predicted_return for r in ranked] == [r.gp_mean for r in ranked]
     assert new[ranked[0].index] == 7  # x = 0, the best policy
     _, by_ridge = rank_with_intervals(values[measured], counts, None, fitted, fresh, ("π2vec a",),
-                                      StudyConfig(folds=3, repeats=3))
+                                      StudyConfig(folds=3, repeats=3, **PAPER_ANSWER))
     assert [r.predicted_return for r in by_ridge] != [r.gp_mean for r in by_ridge]
     with pytest.raises(ValueError, match="predictor='lasso'"):
         StudyConfig(predictor="lasso")
     with pytest.raises(ValueError, match="evaluation.predictor='lasso'"):
         EvaluationConfig(predictor="lasso")
+
+
+def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
+    assert EvaluationConfig().study == StudyConfig()
+    assert (StudyConfig().answer, StudyConfig().predictor) == ("best-joined", "gp")  # docs/RESULTS.md's decision

@@ -9,7 +9,7 @@ import pytest
 from flows.config import load_config
 from pi2vec_domains.policies import PolicyLoadError
 from pi2vec_domains.registry import policy_identity
-from pi2vec_core.study import join_blocks
+from pi2vec_core.study import PAPER_ANSWER, join_blocks
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.files import resolve_in_store
@@ -131,7 +131,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     labels = {f"{n}/{v}": features[n] for n in features for v in ("phi", "delta")}
     catalog.start_run("run-1", {}, "drawer-open-v3")
     result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, dataset["key"], policies, labels,
-                         {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True}, 0.99)
+                         {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
     names = [row["representation"] for row in result["rows"]]
     assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
     assert [r["name"] for r in result["ranking"]] == [policies[-1]["name"]]
@@ -161,7 +161,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     catalog.start_run("run-2", {}, "drawer-open-v3")
     joined = evaluate.fn(store, "run-2", "drawer-open-v3", dataset, dataset["key"], policies, labels,
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": False,
-                          "answer": "best-of-all"}, 0.99)
+                          "answer": "best-of-all", "predictor": "ridge"}, 0.99)
     names = [row["representation"] for row in joined["rows"]]
     assert "π2vec answer (best-of-all)" in names and "π2vec state ⊕ Actions" in names
     state = load_state(catalog, "run-2")
