@@ -24,7 +24,7 @@ import numpy as np
 from study_common import SCALES, row_means, run_setting, save_random_policy, setting_config
 
 from storage.catalog import Catalog
-from tasks.evaluate import psi_name
+from pi2vec_core.study import PsiLabel
 
 TASK = "assembly-v3"
 EXTRA_RANDOM = range(2, 6)  # the zoo's random members are seeds 0 and 1
@@ -52,7 +52,7 @@ def distance_table(store: Path, catalog_key: str) -> str:
     ids = random_ids + trained_ids
     representations = {"Actions": actions}
     for (encoder, variant), vectors in sorted(catalog.psi_vectors(catalog_key, ids).items()):
-        representations[psi_name(f"{encoder}/{variant}")] = vectors
+        representations[PsiLabel(encoder, variant).row] = vectors
     lines = [f"{len(random_ids)} random vs {len(trained_ids)} trained policies\n",
              "| representation | average distance | max distance |", "|---|---|---|"]
     for name, vectors in representations.items():

@@ -49,7 +49,7 @@ def aops_setting(path: Path) -> dict:
 def zoo_setting(store: Path, task: str, episodes: int) -> dict | None:
     """A Metaworld zoo of the study's store: Ψ per encoder, Actions, FQE, and episode returns."""
     from storage.catalog import Catalog
-    from tasks.ranking import psi_name
+    from pi2vec_core.study import PsiLabel
 
     catalog = Catalog.open_existing(store)
     zoo = catalog.query("select policy_id, name, reference from policies where task = ? and kind != 'checkpoint' "
@@ -63,7 +63,7 @@ def zoo_setting(store: Path, task: str, episodes: int) -> dict | None:
     kernels = {"Actions": np.array([baselines["actions"][i] for i in ids])}
     for (encoder, variant), vectors in sorted(psi.items()):
         if all(i in vectors for i in ids):
-            kernels[psi_name(f"{encoder}/{variant}")] = np.array([vectors[i] for i in ids])
+            kernels[PsiLabel(encoder, variant).row] = np.array([vectors[i] for i in ids])
     return {"name": task, "samples": episode_returns(store, task, zoo, episodes), "kernels": kernels,
             "ope": np.array([baselines["fqe"][i][0] for i in ids]) if "fqe" in baselines else None,
             "names": [row[1] for row in zoo]}

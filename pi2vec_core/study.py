@@ -47,6 +47,40 @@ DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-joined", "gp"
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 
 
+@dataclass(frozen=True, order=True)
+class PsiLabel:
+    """One Ψ representation by what it is: its encoder and variant ("phi", or "delta" for Δφ).
+
+    ``key`` ("random/delta") is how configs, features and the catalog name it; ``row`` ("π2vec
+    Δrandom") and ``offline_row`` ("offline Δrandom") are its rows in the study table."""
+
+    encoder: str
+    variant: str
+
+    @classmethod
+    def parse(cls, key: str) -> "PsiLabel":
+        encoder, separator, variant = key.partition("/")
+        if not (encoder and separator and variant):
+            raise ValueError(f"Ψ label {key!r} must be '<encoder>/<variant>', e.g. 'random/delta'")
+        return cls(encoder, variant)
+
+    @property
+    def key(self) -> str:
+        return f"{self.encoder}/{self.variant}"
+
+    @property
+    def short(self) -> str:
+        return f"{'Δ' if self.variant == 'delta' else ''}{self.encoder}"
+
+    @property
+    def row(self) -> str:
+        return f"π2vec {self.short}"
+
+    @property
+    def offline_row(self) -> str:
+        return f"offline {self.short}"
+
+
 @dataclass(frozen=True)
 class StudyConfig:
     """Outer CV (folds, repeats, seed), the ridge's alpha, the answer rule (a key of ANSWERS) and

@@ -13,7 +13,7 @@ from pi2vec_core.encoders import transition_features
 from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
-from pi2vec_core.study import StudyConfig, answer_pool, answer_row, ranking_representation, run_study
+from pi2vec_core.study import PsiLabel, StudyConfig, answer_pool, answer_row, ranking_representation, run_study
 from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
@@ -26,7 +26,6 @@ from tasks.ranking import (
     current_recommendation,
     load_state,
     measurement_evidence,
-    psi_name,
     ranking_entries,
     ranking_inputs,
     recommendation_markdown,
@@ -67,28 +66,26 @@ def evaluate(
             raise ValueError(f"no stored representation for {missing}: rerun with --refresh to rebuild the catalog")
         return np.array([vectors[p["policy_id"]] for p in group], dtype=np.float64)
 
-    labels = sorted(k for k in psi if f"{k[0]}/{k[1]}" in features)  # rows of encoders no longer configured stay out
+    labels = sorted(PsiLabel(*k) for k in psi if PsiLabel(*k).key in features)  # encoders no longer configured: out
     fitted = {ACTIONS: matrix(baselines["actions"], measured)}
     new = {ACTIONS: matrix(baselines["actions"], unmeasured)} if unmeasured else {}
-    for encoder, variant in labels:
-        name = psi_name(f"{encoder}/{variant}")
-        fitted[name] = matrix(psi[(encoder, variant)], measured)
+    for label in labels:
+        fitted[label.row] = matrix(psi[(label.encoder, label.variant)], measured)
         if unmeasured:
-            new[name] = matrix(psi[(encoder, variant)], unmeasured)
+            new[label.row] = matrix(psi[(label.encoder, label.variant)], unmeasured)
     unfitted = {}
     if "fqe" in baselines:
         unfitted[FQE] = matrix(baselines["fqe"], measured)[:, 0]
     if evaluation.get("offline", True) and labels:
         steps = read_steps(resolve_in_store(store, dataset["path"]))
         t = transition_rows(steps["is_last"])
-        for encoder, variant in labels:
-            phi = read_matrix(resolve_in_store(store, features[f"{encoder}/{variant}"]["path"]), "phi")
-            weights, intercept = fit_reward_weights(transition_features(phi[t], phi[t + 1], variant), steps["reward"][t])
-            unfitted[f"offline {psi_name(f'{encoder}/{variant}')[6:]}"] = offline_values(
-                fitted[psi_name(f"{encoder}/{variant}")], weights, intercept, gamma
-            )
+        for label in labels:
+            phi = read_matrix(resolve_in_store(store, features[label.key]["path"]), "phi")
+            cumulants = transition_features(phi[t], phi[t + 1], label.variant)
+            weights, intercept = fit_reward_weights(cumulants, steps["reward"][t])
+            unfitted[label.offline_row] = offline_values(fitted[label.row], weights, intercept, gamma)
     config = StudyConfig(**{k: evaluation[k] for k in STUDY_FIELDS if k in evaluation})  # else the defaults
-    psi_names = tuple(psi_name(f"{e}/{v}") for e, v in labels)
+    psi_names = tuple(label.row for label in labels)
     fitted, new, candidates = answer_pool(fitted, new, psi_names, config.answer)
     counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
     results = run_study(values, fitted, psi_names if len(psi_names) > 1 else (), unfitted, config, candidates,
@@ -130,7 +127,7 @@ def evaluate(
                       "predictions": int(checked.cv.predictions.size), "mean_width": checked.mean_width}
     catalog.write_results(run_id, predictions, metrics)
     catalog.write_intervals(run_id, ranking)
-    catalog.set_ranking_inputs(run_id, ranking_inputs(catalog_key, [f"{e}/{v}" for e, v in labels],
+    catalog.set_ranking_inputs(run_id, ranking_inputs(catalog_key, [label.key for label in labels],
                                                       [p["policy_id"] for p in policies], config,
                                                       selection_config.to_dict()))
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],

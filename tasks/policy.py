@@ -16,6 +16,7 @@ from pi2vec_core.encoders import StateStatistics
 from pi2vec_domains.policies import PROBE_BATCH
 from pi2vec_domains.registry import load_policy
 from pi2vec_core.representation import policy_actions_representation, policy_fqe_value, policy_psi
+from pi2vec_core.study import PsiLabel
 from pi2vec_core.successor import SFConfig, model_checkpoint
 from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
@@ -110,8 +111,8 @@ def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, 
     for branch in branches:
         pid = branch["policy_id"]
         for label, trained in branch["psi"].items():
-            encoder, variant = label.split("/")
-            psi.append((pid, encoder, variant, trained["sf_key"], trained["psi"]))
+            psi_label = PsiLabel.parse(label)
+            psi.append((pid, psi_label.encoder, psi_label.variant, trained["sf_key"], trained["psi"]))
         vector = policy_actions_representation(read_matrix(resolve_in_store(store, branch["actions"]["path"]), "action"),
                                                canonical_rows)
         baselines.append((pid, "actions", vector.tolist()))

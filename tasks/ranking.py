@@ -11,17 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from pi2vec_core.ranking import RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
-from pi2vec_core.study import ACTIONS, StudyConfig, answer_pool, ranking_representation
+from pi2vec_core.study import ACTIONS, PsiLabel, StudyConfig, answer_pool, ranking_representation
 from pi2vec_core.uncertainty import pooled_episode_variance
 from storage.catalog import Catalog
 
 FQE = "FQE (OPE)"
-
-
-def psi_name(label: str) -> str:
-    """"random/delta" -> "π2vec Δrandom"."""
-    encoder, variant = label.split("/")
-    return f"π2vec {'Δ' if variant == 'delta' else ''}{encoder}"
 
 
 @dataclass(frozen=True)
@@ -90,12 +84,13 @@ def load_state(catalog: Catalog, run_id: str) -> SettingState:
     representations = {}
     if all(i in baselines.get("actions", {}) for i in ids):
         representations[ACTIONS] = np.array([baselines["actions"][i] for i in ids], dtype=float)
-    for label in inputs["labels"]:
-        vectors = psi.get(tuple(label.split("/")), {})
+    labels = [PsiLabel.parse(key) for key in inputs["labels"]]
+    for label in labels:
+        vectors = psi.get((label.encoder, label.variant), {})
         if all(i in vectors for i in ids):
-            representations[psi_name(label)] = np.array([vectors[i] for i in ids], dtype=float)
+            representations[label.row] = np.array([vectors[i] for i in ids], dtype=float)
     study = StudyConfig(**inputs["study"])
-    psi_names = tuple(psi_name(label) for label in inputs["labels"] if psi_name(label) in representations)
+    psi_names = tuple(label.row for label in labels if label.row in representations)
     representations, _, candidates = answer_pool(representations, {}, psi_names, study.answer)
     fqe = baselines.get("fqe", {})
     counts, means, variance = measurement_evidence(catalog, task, policies)

@@ -7,8 +7,8 @@ import pytest
 from pi2vec_core.evaluation import cross_validate, select_representation
 from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
-from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, StudyConfig, answer_pool, answer_row, join_blocks,
-                               rank_new_policies, run_study, with_joined)
+from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel, StudyConfig, answer_pool,
+                               answer_row, join_blocks, rank_new_policies, run_study, with_joined)
 
 
 def test_join_blocks_gives_each_block_unit_total_variance_whatever_its_width_and_scale():
@@ -135,3 +135,11 @@ def test_gp_predictor_fits_a_nonlinear_return_the_ridge_cannot_and_ranks_by_its_
 def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
     assert EvaluationConfig().study == StudyConfig()
     assert (StudyConfig().answer, StudyConfig().predictor) == ("best-joined", "gp")  # docs/RESULTS.md's decision
+
+
+def test_a_psi_label_is_a_record_with_its_table_rows():
+    label = PsiLabel.parse("random/delta")
+    assert (label.encoder, label.variant, label.key) == ("random", "delta", "random/delta")
+    assert (label.row, label.offline_row, PsiLabel("clip", "phi").row) == ("π2vec Δrandom", "offline Δrandom", "π2vec clip")
+    with pytest.raises(ValueError, match="'<encoder>/<variant>'"):
+        PsiLabel.parse("random")
