@@ -140,6 +140,7 @@ def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
 def test_a_psi_label_is_a_record_with_its_table_rows():
     label = PsiLabel.parse("random/delta")
     assert (label.encoder, label.variant, label.key) == ("random", "delta", "random/delta")
-    assert (label.row, label.offline_row, PsiLabel("clip", "phi").row) == ("π2vec Δrandom", "offline Δrandom", "π2vec clip")
+    assert (label.row, label.offline_row) == ("π2vec Δrandom", "offline Δrandom")
+    assert PsiLabel("clip", "phi").row == "π2vec clip"
     with pytest.raises(ValueError, match="'<encoder>/<variant>'"):
         PsiLabel.parse("random")
