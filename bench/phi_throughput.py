@@ -19,9 +19,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pi2vec_domains.metaworld.collection import DatasetConfig  # noqa: E402
+from pi2vec_domains.registry import DatasetConfig, collected_domain  # noqa: E402
 from pi2vec_core.encoders import EncoderConfig, build_encoder  # noqa: E402
-from storage.collected_datasets import write_dataset  # noqa: E402
+from storage.dataset_writer import write_collected_dataset  # noqa: E402
 from storage.datasets import iter_image_batches  # noqa: E402
 from tasks.features import encode_view  # noqa: E402
 
@@ -48,7 +48,8 @@ def main() -> None:
         for encoder, resolution in CASES:
             if resolution not in datasets:
                 config = DatasetConfig(("assembly-v3",), args.episodes, 60, ("corner",), resolution, 0.3, 0)
-                datasets[resolution] = str(write_dataset(store, config))
+                datasets[resolution] = str(write_collected_dataset(store, config.key, config.to_dict(),
+                                                                   collected_domain(config)))
             path = datasets[resolution]
             encoder = {**encoder, "num_threads": args.threads, "device": args.device}
             config = EncoderConfig(**encoder)

@@ -10,6 +10,11 @@ from pathlib import Path
 
 import typer
 
+from pi2vec_cli.printing import (
+    print_failures, print_import_result, print_imported_datasets, print_ranking, print_recommendation, print_removal,
+    print_report, print_run_result, print_store_counts,
+)
+
 CLI_LOADED = time.perf_counter()  # start of the phase breakdown that `--timings` prints
 
 # Heavy imports (torch, Metaworld, Prefect) are made inside the commands that need them, so
@@ -95,10 +100,8 @@ def metaworld(
     """Make a small dataset and a 12-policy zoo for one task, and print the zoo's returns."""
     import numpy as np
 
-    from pi2vec_domains.registry import DatasetConfig, rollout
-    from pi2vec_domains.registry import load_policy
-    from pi2vec_domains.registry import ZooConfig, make_zoo
-    from storage.collected_datasets import write_dataset
+    from pi2vec_domains.registry import DatasetConfig, ZooConfig, collected_domain, load_policy, make_zoo, rollout
+    from storage.dataset_writer import write_collected_dataset
     from storage.datasets import read_manifest
     from storage.zoo import read_zoo, write_zoo, zoo_directory
 
@@ -109,7 +112,8 @@ def metaworld(
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None
     started = time.perf_counter()
-    path = write_dataset(store, dataset_config, progress=lambda done, total: typer.echo(f"  collected episode {done}/{total}"))
+    domain = collected_domain(dataset_config, lambda done, total: typer.echo(f"  collected episode {done}/{total}"))
+    path = write_collected_dataset(store, dataset_config.key, dataset_config.to_dict(), domain)
     manifest = read_manifest(path)
     typer.echo(f"dataset {path}: {manifest['episodes']} episodes, {manifest['rows']} states, views {list(dataset_config.cameras)}")
     zoo_dir = zoo_directory(store, zoo_config)
@@ -190,65 +194,11 @@ def run_and_print(config: Path, store: Path, reports: Path | None, refresh: bool
     phases.update(result["stage_seconds"])
     phases["flow run overhead"] = flow_seconds - sum(result["stage_seconds"].values())
     elapsed = time.perf_counter() - started
-    for setting, evaluation in result["evaluations"].items():
-        typer.echo(f"\nrun {result['run_ids'][setting]} on {setting}: {len(evaluation['values'])} measured policies, "
-                   f"{elapsed:.0f} s\n")
-        print_evaluation(evaluation)
-        typer.echo(f"report: {result['report_dirs'][setting]}/report.md (and report.html)")
-    for name, note in result["notes"].items():
-        typer.secho(f"note: {name}: {note}", fg=typer.colors.YELLOW)
-    for name, error in result["failures"].items():
-        typer.secho(f"failed: {name}: {error}", fg=typer.colors.RED, err=True)
-    ran = {name: counts.get("Completed", 0) for name, counts in result["task_states"].items()}
-    cached = sum(counts.get("Cached", 0) for counts in result["task_states"].values())
-    typer.echo(f"\ntasks run: {sum(ran.values())}, cache hits: {cached}")
-    typer.echo(f"catalog: {store}/pi2vec.duckdb")
+    print_run_result(result, store, elapsed)
     if timings:
         phases["total in this process"] = time.perf_counter() - CLI_LOADED
         typer.echo("phase seconds: " + json.dumps({k: round(v, 2) for k, v in phases.items()}))
     return result
-
-
-def print_evaluation(evaluation: dict) -> None:
-    """One setting's metrics table, interval coverage, ranking and recommendation."""
-    from storage.reports import HEADERS, answer_line, results_table
-
-    typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
-    for row in results_table(evaluation):
-        typer.echo("| " + " | ".join(row) + " |")
-    answer = answer_line(evaluation)
-    if answer:
-        typer.echo("\n" + answer)
-    calibrated = evaluation.get("calibration")
-    if calibrated:
-        typer.echo(f"\nGP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
-                   f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out returns")
-    print_ranking(evaluation["ranking"])
-    if evaluation.get("recommendation"):
-        print_recommendation(evaluation["setting"], evaluation["recommendation"])
-
-
-def print_ranking(ranking: list[dict]) -> None:
-    if not ranking:
-        return
-    level = ranking[0].get("level", 0.9)
-    typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first; GP mean and {level:.0%} interval; "
-               "nearest measured policies):")
-    for i, entry in enumerate(ranking, 1):
-        line = f"  {i:2d}. {entry['name']:<36} {entry['predicted_return']:9.1f}   [{entry['representation']}]"
-        if entry.get("gp_mean") is not None:
-            line += f"   GP {entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
-        typer.echo(line)
-        if entry.get("warning"):
-            typer.secho(f"      ! {entry['warning']}", fg=typer.colors.YELLOW)
-        if entry.get("neighbours"):
-            typer.echo("      near: " + ", ".join(f"{n['name']} ({n['measured_return']:.1f})" for n in entry["neighbours"]))
-
-
-def print_recommendation(task: str, rows: list[dict]) -> None:
-    from tasks.ranking import recommendation_markdown
-
-    typer.echo("\n" + recommendation_markdown(task, rows))
 
 
 @app.command()
@@ -340,33 +290,7 @@ def import_command(
     except (ValueError, FileNotFoundError) as error:
         typer.secho(f"pi2vec import: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(2) from None
-    spec = result["spec"]
-    cameras = ", ".join(f"{c} {h}x{w}" for c, (h, w) in spec["cameras"].items()) or "none"
-    typer.echo(f"{'already imported' if result['cached'] else 'imported'} {kind} dataset as {name!r}: "
-               f"{result['episodes']} episodes, {result['rows']} rows, state {spec['state_dim']}-d, "
-               f"action {spec['action_dim']}-d, cameras: {cameras}, reward: {'yes' if spec['has_reward'] else 'no'} "
-               f"({time.perf_counter() - started:.1f} s)\n  {result['path']}\n"
-               f"use it with:  [dataset]\n              imported = \"{name}\"")
-    bounds = spec.get("action_bounds")
-    if bounds:
-        typer.echo(f"  action bounds checked on every policy: [{bounds[0]:g}, {bounds[1]:g}] "
-                   f"(from {result.get('action_bounds_from') or 'the source'})")
-    for camera, frames in sorted((result.get("frames") or {}).items()):
-        if frames.get("lossy"):
-            typer.secho(f"  note: camera {camera}: frames are lossy ({frames['encoding']}): they differ from what "
-                        "the camera saw", fg=typer.colors.YELLOW)
-    for feature, reason in sorted((result.get("skipped_features") or {}).items()):
-        typer.secho(f"  note: feature {feature} is {reason}", fg=typer.colors.YELLOW)
-    for temp in result.get("removed_temp") or []:
-        typer.echo(f"  removed {temp} (left by an import that was killed)")
-    replaced = result.get("replaced")
-    if replaced:
-        runs = replaced.get("runs") or []
-        used = ", ".join(f"{r['run_id']} ({r['setting']})" for r in runs) or "no completed run"
-        typer.secho(f"replaced: {name!r} pointed at {replaced.get('key')} ({replaced.get('kind')} "
-                    f"{replaced.get('source')}); runs on the old data: {used}. Those runs are marked superseded: "
-                    "`pi2vec rank`, `next` and `measure` no longer use their Ψ; the next `pi2vec run` or `add` "
-                    "ranks on the new data.", fg=typer.colors.YELLOW)
+    print_import_result(kind, name, result, time.perf_counter() - started)
 
 
 def existing_catalog_or_exit(store: Path | None):
@@ -495,10 +419,9 @@ def setting_of_checkpoint(catalog, checkpoint: str, state):
     if path.is_file():
         from pi2vec_domains.registry import policy_identity
 
-        rows = catalog.query("select task from policies where policy_id = ?", [policy_identity(str(path))])
+        settings = catalog.settings_of_policy(policy_identity(str(path)))
     else:
-        rows = catalog.query("select task from policies where name = ?", [checkpoint])
-    settings = {row[0] for row in rows}
+        settings = catalog.settings_of_policy_name(checkpoint)
     if len(settings) > 1:
         raise typer.BadParameter(f"{checkpoint} is a policy of several settings ({', '.join(sorted(settings))}): "
                                  "pass --setting", param_hint="CHECKPOINT")
@@ -533,56 +456,30 @@ def report(store: Path = StoreOption, run_id: str = typer.Option(None, "--run", 
     """Print a run's Markdown report and where its files are."""
     catalog = existing_catalog_or_exit(store)
     run_id = run_id or latest_run_or_exit(catalog)
-    rows = catalog.query("select report_dir from runs where run_id = ?", [run_id])
-    if not rows or not rows[0][0]:
+    report_dir = catalog.report_dir(run_id)
+    if not report_dir:
         typer.secho(f"run {run_id!r} has no report (unknown or failed run)", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
-    path = Path(rows[0][0]) / "report.md"
-    typer.echo(path.read_text() if path.is_file() else f"{path} is missing")
-    typer.echo(f"files: {rows[0][0]}")
-
-
-def imported_dataset_lines(store: Path) -> None:
-    """Each imported dataset: its size, cameras, lossy frames and the features left out."""
-    from storage.import_names import imported_datasets
-
-    for entry in imported_datasets(store):
-        typer.echo(f"  imported dataset {entry['name']!r}: {entry['kind']}, {entry['episodes']} episodes, "
-                   f"{entry['rows']} rows, cameras {sorted(entry['spec']['cameras']) or 'none'} ({entry['source']})")
-        lossy = {camera: f["encoding"] for camera, f in entry.get("frames", {}).items() if f.get("lossy")}
-        if lossy:
-            typer.echo("    lossy frames: " + "; ".join(f"{camera}: {how}" for camera, how in sorted(lossy.items())))
-        for feature, reason in sorted(entry.get("skipped_features", {}).items()):
-            typer.echo(f"    left out: {feature}: {reason}")
+    print_report(report_dir)
 
 
 @app.command()
 def status(store: Path = StoreOption):
     """What the store holds: policies, Ψ rows, runs."""
+    from storage.import_names import imported_datasets
+
     store = store or default_store()
     if not (store / "pi2vec.duckdb").is_file():
         typer.echo(f"{store}: no catalog yet (no run); run `pi2vec run` or `pi2vec add`")
-        imported_dataset_lines(store)
+        print_imported_datasets(imported_datasets(store))
         return
     catalog = existing_catalog_or_exit(store)
-    (policies, failed, measured), = catalog.query(  # a failed policy counts as failed only, measured or not
-        "select count(*), count(*) filter (where status = 'failed'), "
-        "count(measured_return) filter (where status is distinct from 'failed') from policies")
-    (psi,), = catalog.query("select count(*) from psi")
-    (runs, last), = catalog.query("select count(*), max(finished_at) from runs where status = 'completed'")
-    typer.echo(f"store {store}\n  policies: {policies} ({measured} measured, {policies - measured - failed} unmeasured, "
-               f"{failed} failed)\n  Ψ rows: {psi}\n  completed runs: {runs} (last {last})\n"
-               f"  registered checkpoints: {len(catalog.checkpoints())}")
-    imported_dataset_lines(store)
+    print_store_counts(store, catalog.policy_counts(), catalog.psi_row_count(), catalog.completed_runs(),
+                       len(catalog.checkpoints()))
+    print_imported_datasets(imported_datasets(store))
     for setting in catalog.settings():
         typer.echo(f"  setting {setting}: latest run {catalog.latest_run(setting)}")
-    shown = set()
-    for name, error in catalog.query("select name, error from policies where status = 'failed'"):
-        typer.echo(f"  failed: {name}: {error}")
-        shown.add(error)
-    for path, error in catalog.query("select path, error from checkpoints where error is not null order by path"):
-        if error not in shown:  # a file's own fault (its sidecar) while its bytes rank as another file
-            typer.echo(f"  failed file: {path}: {error}")
+    print_failures(catalog.failed_policies(), catalog.failed_checkpoint_files())
 
 
 def policies_named(catalog, target: str) -> tuple[dict[str, list[dict]], list[str]]:
@@ -655,19 +552,7 @@ def remove(
         paths = list(dict.fromkeys([*paths, *(r["reference"] for r in rows if r["reference"] in registered),
                                     *registered_copies(catalog, policy_id)]))
         deleted = catalog.forget_policy(policy_id, paths)
-    settings = ", ".join(sorted(r["task"] for r in rows))
-    typer.echo(f"removed policy {rows[0]['name']} ({policy_id[:12]}) from {store}, settings: {settings}\n"
-               f"  deleted: {deleted['policies']} policy row(s), {deleted['episodes']} episode return(s), "
-               f"{deleted['declared_returns']} declared-returns row(s), {deleted['psi']} Ψ row(s), "
-               f"{deleted['baselines']} baseline row(s), {deleted['checkpoints']} registered checkpoint(s)"
-               + "".join(f"\n    {p}" for p in paths) +
-               "\n  kept: the checkpoint file, its cached actions and ψ (adding it again reuses them), "
-               "past runs' predictions, recommendations and reports")
-    if any(r["kind"] != "checkpoint" for r in rows):
-        typer.secho("note: it is a member of the built-in zoo: the next run with that zoo registers it again "
-                    "(turn the zoo off with [zoo] enabled = false)", fg=typer.colors.YELLOW)
-    else:
-        typer.echo("  a config that lists it under checkpoints = [...] registers it again: take it out there too")
+    print_removal(store, policy_id, rows, deleted, paths)
 
 
 @app.command()

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pi2vec_domains.protocol import DatasetSpec, EpisodeChunk
+from pi2vec_domains.protocol import ROW_COLUMNS, DatasetSpec, EpisodeChunk
 
 
 class DatasetImportError(ValueError):
@@ -115,6 +115,7 @@ class ImportedDomain:
     simulator: None = None
     frame_encodings: dict = field(default_factory=dict)
     skipped_features: dict = field(default_factory=dict)
+    row_columns: tuple[str, ...] = ROW_COLUMNS
 
     def episodes(self) -> Iterator[EpisodeChunk]:
         return validated(self.chunks, ChunkValidator(self.spec, self.name))

@@ -17,6 +17,9 @@ s_T); ``is_last`` without it is a truncation (time limit, end of the log).
 state after it) says its action and reward are real: the episode's final step, whose next state
 was not recorded. FQE counts its reward and never bootstraps past it; ψ has no s' for it and skips
 it. There ``is_terminal`` says whether that final step ended the episode in a terminal state.
+
+A domain may record more per row (Metaworld: the task, the episode's reset seed, success): its chunks
+carry those in ``EpisodeChunk.columns`` and its ``row_columns`` says where they are stored.
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ import numpy as np
 
 STATE_INPUT = "observation.state"
 IMAGE_PREFIX = "observation.images."
+# A dataset's per-row columns in stored order (steps.parquet), from EpisodeChunk's fields; a domain
+# with columns of its own lists them among these in its ``row_columns``.
+ROW_COLUMNS = ("episode", "step", "observation", "action", "reward", "is_first", "is_last", "is_terminal", "final_step")
 
 
 def image_input(camera: str) -> str:
@@ -104,6 +110,7 @@ class EpisodeChunk:
       frames: camera -> uint8 [n, H, W, 3].
       final_step: [n] bool, True only on a last row whose action and reward are a recorded final step
         (None: no such row).
+      columns: the domain's own per-row values, name -> [n] (stored where its ``row_columns`` says).
     """
 
     episode: int
@@ -114,6 +121,7 @@ class EpisodeChunk:
     is_terminal: np.ndarray
     frames: dict[str, np.ndarray] = field(default_factory=dict)
     final_step: np.ndarray | None = None
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
 
     def final_steps(self) -> np.ndarray:
         return np.zeros(len(self), bool) if self.final_step is None else np.asarray(self.final_step, bool)
@@ -131,11 +139,15 @@ class Simulator(Protocol):
 
 
 class Domain(Protocol):
-    """Where a dataset comes from: its spec, its episodes, and a simulator if there is one."""
+    """Where a dataset comes from: its spec, its episodes, and a simulator if there is one.
+
+    ``row_columns``: the stored order of a row's columns (``ROW_COLUMNS``, less the ones the domain
+    never has, plus its ``EpisodeChunk.columns``)."""
 
     name: str
     spec: DatasetSpec
     simulator: Simulator | None
+    row_columns: tuple[str, ...]
 
     def episodes(self) -> Iterator[EpisodeChunk]:
         ...

@@ -9,21 +9,20 @@ and the built-in zoo's configs come from the simulated domain, Metaworld. Layers
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
 
 from pi2vec_domains.imported import ChunkValidator, DatasetImportError, ImportedDomain
-from pi2vec_domains.metaworld.collection import DatasetConfig, Episode, MetaworldSimulator, collect_demonstrations, rollout
-from pi2vec_domains.metaworld.envs import ACTION_DIM, OBSERVATION_DIM
+from pi2vec_domains.metaworld.collection import DatasetConfig, MetaworldDataset, MetaworldSimulator, rollout
 from pi2vec_domains.metaworld.experts import EXPERT_PREFIX, expert_identity, load_metaworld_policy
 from pi2vec_domains.metaworld.zoo import BCRun, ZooConfig, ZooMember, make_zoo
 from pi2vec_domains.policies import Policy, checkpoint_identity
-from pi2vec_domains.protocol import Simulator
+from pi2vec_domains.protocol import Domain, Simulator
 
-__all__ = ["ACTION_DIM", "BCRun", "ChunkValidator", "DatasetImportError", "ImportedDomain", "DatasetConfig", "EXPERT_PREFIX", "Episode", "OBSERVATION_DIM",
-           "ZooConfig", "ZooMember", "collect_demonstrations", "is_expert_spec", "load_policies", "load_policy",
+__all__ = ["BCRun", "ChunkValidator", "DatasetImportError", "ImportedDomain", "DatasetConfig", "EXPERT_PREFIX",
+           "ZooConfig", "ZooMember", "collected_domain", "is_expert_spec", "load_policies", "load_policy",
            "make_zoo", "policy_identity", "rollout", "simulator_for"]
 
 
@@ -55,6 +54,12 @@ def load_policies(references) -> tuple[dict[str, Policy], dict[str, str]]:
         except (FileNotFoundError, ValueError) as error:
             errors[str(reference)] = str(error)
     return loaded, errors
+
+
+def collected_domain(config: DatasetConfig, progress: Callable[[int, int], None] | None = None) -> Domain:
+    """The simulated domain that collects ``config``'s dataset: its spec and episodes (collected as they are
+    read; ``progress(done, total)`` after each episode)."""
+    return MetaworldDataset(config, progress)
 
 
 def simulator_for(task: str) -> Simulator:

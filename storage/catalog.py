@@ -265,6 +265,25 @@ class Catalog:
             finally:
                 con.close()
 
+    def settings_of_policy(self, policy_id: str) -> set[str]:
+        """The settings (tasks) in which the policy with these bytes has a row."""
+        return {row[0] for row in self.query("select task from policies where policy_id = ?", [policy_id])}
+
+    def settings_of_policy_name(self, name: str) -> set[str]:
+        """The settings (tasks) in which a policy of this name has a row."""
+        return {row[0] for row in self.query("select task from policies where name = ?", [name])}
+
+    def policy_counts(self) -> tuple[int, int, int]:
+        """(policies, failed, measured) over every setting; a failed policy counts as failed only, measured or not."""
+        (policies, failed, measured), = self.query(
+            "select count(*), count(*) filter (where status = 'failed'), "
+            "count(measured_return) filter (where status is distinct from 'failed') from policies")
+        return policies, failed, measured
+
+    def failed_policies(self) -> list[tuple[str, str]]:
+        """(name, error) of each failed policy row."""
+        return self.query("select name, error from policies where status = 'failed'")
+
     def declare_returns(self, rows: Sequence[tuple[str, str, Sequence[float]]], source: str) -> None:
         """(policy_id, reference, episode returns) measured by the user (a returns CSV), in one
         transaction; a checkpoint declared again gets the new returns. Runs record them as its
@@ -286,6 +305,10 @@ class Catalog:
 
     def checkpoints(self) -> list[str]:
         return [row[0] for row in self.query("select path from checkpoints order by added_at, path")]
+
+    def failed_checkpoint_files(self) -> list[tuple[str, str]]:
+        """(path, error) of each registered checkpoint file that failed on its own in the last run, by path."""
+        return self.query("select path, error from checkpoints where error is not null order by path")
 
     def record_checkpoint_errors(self, errors: dict[str, str | None]) -> None:
         """Registered path -> the fault of that file in the last run (None: it was fine). A copy of good
@@ -337,6 +360,11 @@ class Catalog:
                             [policy_id, baseline, dataset_key])
                 con.execute("insert into baselines values (?, ?, ?, ?, ?)",
                             [policy_id, baseline, dataset_key, list(map(float, vector)), now()])
+
+    def psi_row_count(self) -> int:
+        """How many Ψ rows the catalog holds (every policy, encoder, variant and dataset)."""
+        (count,), = self.query("select count(*) from psi")
+        return count
 
     def psi_vectors(self, dataset_key: str, policy_ids: Sequence[str]) -> dict[tuple[str, str], dict[str, list[float]]]:
         """(encoder, variant) -> policy_id -> Ψ, for the given policies."""
@@ -438,6 +466,16 @@ class Catalog:
         where = "status = 'completed'" + (" and task = ?" if setting is not None else "")
         rows = self.query(f"select run_id from runs where {where} order by finished_at desc, run_id limit 1",
                           [setting] if setting is not None else [])
+        return rows[0][0] if rows else None
+
+    def completed_runs(self) -> tuple[int, datetime | None]:
+        """(how many runs completed, when the last one finished)."""
+        (runs, last), = self.query("select count(*), max(finished_at) from runs where status = 'completed'")
+        return runs, last
+
+    def report_dir(self, run_id: str) -> str | None:
+        """Where the run's report was written; None for an unknown run or one without a report."""
+        rows = self.query("select report_dir from runs where run_id = ?", [run_id])
         return rows[0][0] if rows else None
 
     def runs_on_dataset(self, dataset_key: str) -> list[dict]:

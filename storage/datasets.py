@@ -1,14 +1,13 @@
-"""The offline dataset on disk, for reading: Parquet steps, PNG images per view, a manifest of sha256s.
+"""The offline dataset on disk, for reading: Parquet steps, frames per view, a manifest of sha256s.
 
     datasets/<key>/
-      steps.parquet            one row per state (see pi2vec_domains.metaworld.collection)
-      images/<camera>.parquet  episode, step, png — row-aligned with steps.parquet
-      manifest.json            config, rows, and the sha256 and size of every file
+      steps.parquet            one row per state (the row layout of pi2vec_domains.protocol)
+      images/<camera>.parquet  episode, step, png or rgb — row-aligned with steps.parquet
+      manifest.json            key, spec, rows, and the sha256 and size of every file
 
 ``verify_dataset`` detects any change or truncation of a file since its manifest was written.
 Reading imports no domain code, so the tasks that only read a dataset (φ, ψ, evaluation) keep
-their cache keys when the Metaworld code changes; writing a collected dataset is in
-``storage.collected_datasets``.
+their cache keys when the Metaworld code changes; every dataset is written by ``storage.dataset_writer``.
 """
 
 from __future__ import annotations
@@ -69,7 +68,7 @@ def verify_dataset(path: str | Path) -> dict:
 
 
 def read_steps(path: str | Path) -> dict[str, np.ndarray]:
-    """steps.parquet as numpy arrays (observation [N, 39], action [N, 4], the rest [N])."""
+    """steps.parquet as numpy arrays (observation [N, D], action [N, A], the rest [N])."""
     table = pq.read_table(Path(path) / "steps.parquet")
     out = {}
     for name in table.column_names:

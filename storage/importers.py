@@ -36,94 +36,32 @@ import pyarrow.parquet as pq
 
 from pi2vec_domains.protocol import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_of
 from pi2vec_domains.registry import DatasetImportError, ImportedDomain
-from storage.datasets import (FORMAT_VERSION, MANIFEST, DatasetIntegrityError, decode_frames, frame_column,
+from storage.datasets import (MANIFEST, DatasetIntegrityError, decode_frames, frame_column,
                               read_manifest, verify_dataset)
-from storage.files import atomic_directory, sha256_file, sha256_json, write_json
+from storage.dataset_writer import write_dataset
+from storage.files import sha256_file, sha256_json
 from storage.import_names import read_import_entry, write_import_entry
 
 IMPORTERS = ("minari", "lerobot", "parquet")
 CHUNK_ROWS = 256  # rows held in memory at once, per camera
 IMPORTER_VERSION = 2  # part of the key: a changed reader re-imports (2: LeRobot final steps, bounds, frames)
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-ACTION_BOUNDS_MARGIN = 0.25  # bounds from the data: [min, max] widened by this fraction of max - min
 OWNER_LOCK = ".import-owner.lock"  # flocked by the import filling a temp directory, for as long as it runs
 STALE_UNLOCKED_SECONDS = 3600.0  # a temp directory without an owner lock older than this is stale
 LOSSLESS_CODECS = {"ffv1", "png", "rawvideo", "huffyuv", "utvideo", "qtrle"}
-
-STEPS_COLUMNS = [("episode", pa.int32()), ("step", pa.int32()), ("reward", pa.float32()), ("is_first", pa.bool_()),
-                 ("is_last", pa.bool_()), ("is_terminal", pa.bool_()), ("final_step", pa.bool_())]
 
 
 class DatasetNameTakenError(DatasetImportError):
     """The name already points at other data, and the import did not ask to replace it."""
 
 
-def images_schema(height: int, width: int) -> pa.Schema:
-    """Raw RGB frames, zstd-compressed by Parquet: ~10x faster to write than PNG and about as small."""
-    return pa.schema([("episode", pa.int32()), ("step", pa.int32()), ("rgb", pa.binary(height * width * 3))],
-                     metadata={"height": str(height), "width": str(width)})
-
 Progress = Callable[[int, float], None]  # (rows written, seconds since start)
-
-
-def steps_schema(spec: DatasetSpec) -> pa.Schema:
-    return pa.schema([*STEPS_COLUMNS[:2], ("observation", pa.list_(pa.float32(), spec.state_dim)),
-                      ("action", pa.list_(pa.float32(), spec.action_dim)), *STEPS_COLUMNS[2:]])
 
 
 def source_digest(path: Path) -> str:
     """sha256 over a file's or a directory's files (relative names and contents), streamed."""
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
     return sha256_json([[str(p.relative_to(path)) if p != path else p.name, sha256_file(p)] for p in files])
-
-
-class _StepsWriter:
-    """Writes chunks to steps.parquet and images/<camera>.parquet, row-aligned."""
-
-    def __init__(self, directory: Path, spec: DatasetSpec):
-        (directory / "images").mkdir()
-        self.spec = spec
-        self.steps = pq.ParquetWriter(directory / "steps.parquet", steps_schema(spec))
-        self.images = {c: pq.ParquetWriter(directory / "images" / f"{c}.parquet", images_schema(*hw),
-                                           compression="zstd", compression_level=1)
-                       for c, hw in spec.cameras.items()}
-        self.step_in_episode: dict[int, int] = {}
-        self.action_low, self.action_high = np.inf, -np.inf  # over the rows whose action was taken
-
-    def write(self, chunk: EpisodeChunk) -> None:
-        n = len(chunk)
-        first = self.step_in_episode.get(chunk.episode, 0)
-        step = np.arange(first, first + n, dtype=np.int32)
-        self.step_in_episode[chunk.episode] = first + n
-        episode = pa.array(np.full(n, chunk.episode, np.int32))
-        self.steps.write_table(pa.Table.from_arrays([
-            episode, pa.array(step),
-            pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(chunk.states, np.float32).ravel()), self.spec.state_dim),
-            pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(chunk.actions, np.float32).ravel()), self.spec.action_dim),
-            pa.array(np.asarray(chunk.rewards, np.float32)), pa.array(step == 0),
-            pa.array(np.asarray(chunk.is_last, bool)), pa.array(np.asarray(chunk.is_terminal, bool)),
-            pa.array(chunk.final_steps()),
-        ], schema=steps_schema(self.spec)))
-        taken = np.asarray(chunk.actions)[~np.asarray(chunk.is_last, bool) | chunk.final_steps()]
-        if len(taken):
-            self.action_low = min(self.action_low, float(taken.min()))
-            self.action_high = max(self.action_high, float(taken.max()))
-        for camera, writer in self.images.items():
-            frames = np.ascontiguousarray(chunk.frames[camera], np.uint8)
-            rgb = pa.FixedSizeBinaryArray.from_buffers(writer.schema.field("rgb").type, n,
-                                                       [None, pa.py_buffer(frames.tobytes())])
-            writer.write_table(pa.Table.from_arrays([episode, pa.array(step), rgb], schema=writer.schema))
-
-    def close(self) -> None:
-        self.steps.close()
-        for writer in self.images.values():
-            writer.close()
-
-
-def action_bounds_from_data(low: float, high: float) -> tuple[float, float]:
-    """[low, high] of the dataset's actions widened by ACTION_BOUNDS_MARGIN of the range (at least 1e-3)."""
-    margin = max(ACTION_BOUNDS_MARGIN * (high - low), 1e-3)
-    return (round(low - margin, 6), round(high + margin, 6))
 
 
 @contextlib.contextmanager
@@ -226,31 +164,13 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
             cached = False
     if not cached:
         domain = READERS[kind](path)
-        started, rows = time.perf_counter(), 0
-        with atomic_directory(final) as temp, _owned(temp):
-            writer = _StepsWriter(temp, domain.spec)
-            try:
-                for chunk in domain.episodes():
-                    writer.write(chunk)
-                    rows += len(chunk)
-                    if progress is not None:
-                        progress(rows, time.perf_counter() - started)
-            finally:
-                writer.close()
-            spec, bounds_from = domain.spec.to_dict(), "the source's action space"
-            if domain.spec.action_bounds is None:
-                spec["action_bounds"] = list(action_bounds_from_data(writer.action_low, writer.action_high))
-                bounds_from = (f"the data: actions lie in [{writer.action_low:.4g}, {writer.action_high:.4g}], "
-                               f"widened by {ACTION_BOUNDS_MARGIN:.0%} of that range")
-            files = sorted(temp.rglob("*.parquet"))
-            write_json(temp / MANIFEST, {
-                "format_version": FORMAT_VERSION, "key": key, "rows": rows,
-                "episodes": int(pq.read_table(temp / "steps.parquet", columns=["is_last"]).column(0).to_numpy().sum()),
-                "spec": spec, "action_bounds_from": bounds_from,
-                "frames": domain.frame_encodings, "skipped_features": domain.skipped_features,
-                "source": {"kind": kind, "path": str(path.resolve()), "importer_version": IMPORTER_VERSION},
-                "files": {str(p.relative_to(temp)): {"sha256": sha256_file(p), "bytes": p.stat().st_size} for p in files},
-            })
+        started = time.perf_counter()
+        declared = {} if domain.spec.action_bounds is None else {"action_bounds_from": "the source's action space"}
+        write_dataset(final, key, domain, "rgb", {
+            **declared, "frames": domain.frame_encodings, "skipped_features": domain.skipped_features,
+            "source": {"kind": kind, "path": str(path.resolve()), "importer_version": IMPORTER_VERSION}},
+            progress=None if progress is None else lambda rows: progress(rows, time.perf_counter() - started),
+            hold=_owned)
     manifest = read_manifest(final)
     replaced = None
     if previous is not None and previous.get("key") != key:

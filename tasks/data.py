@@ -9,9 +9,9 @@ from __future__ import annotations
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from pi2vec_domains.registry import DatasetConfig, is_expert_spec, simulator_for
+from pi2vec_domains.registry import DatasetConfig, collected_domain, is_expert_spec, simulator_for
 from pi2vec_domains.registry import ZooConfig, make_zoo
-from storage.collected_datasets import write_dataset
+from storage.dataset_writer import write_collected_dataset
 from storage.datasets import dataset_spec, read_manifest, verify_dataset
 from storage.import_names import imported_dataset_path
 from storage.files import sha256_json, store_relative
@@ -21,11 +21,11 @@ from tasks.progress import Progress
 
 @task(name="collect-dataset")
 def collect_dataset(store: str, dataset: dict) -> dict:
-    """Collect D (or reuse a verified copy); returns its path, key and manifest hash."""
+    """Collect D from the simulated domain (or reuse a verified copy); returns its path, key and manifest hash."""
     config = DatasetConfig.from_dict(dataset)
     total = len(config.tasks) * config.episodes_per_task
     progress = Progress("collect-dataset", total, "episodes collected")
-    path = write_dataset(store, config, progress=progress.update)
+    path = write_collected_dataset(store, config.key, config.to_dict(), collected_domain(config, progress.update))
     return dataset_ref(path, list(config.cameras), store)
 
 

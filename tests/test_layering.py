@@ -10,6 +10,7 @@ a file counts, lazy ones too.
 
 import ast
 import pkgutil
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -77,3 +78,20 @@ def test_every_core_module_imports_with_the_forbidden_packages_unavailable():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-3000:]
     assert len(modules) >= 12 and "pi2vec_core.successor" in modules
+
+
+SQL = re.compile(r"\bselect\b[\s\S]*\bfrom\b", re.IGNORECASE)
+
+
+def test_the_command_line_asks_the_catalog_through_named_methods_not_sql():
+    offenders = []
+    for path in (ROOT / "pi2vec_cli").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                    and node.func.attr in ("query", "execute", "transaction"):
+                offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} calls .{node.func.attr}(...)")
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and SQL.search(node.value):
+                offenders.append(f"{path.relative_to(ROOT)}:{node.lineno} holds SQL {node.value[:40]!r}")
+        offenders += [f"{path.relative_to(ROOT)} imports duckdb" for name in imported_names(path)
+                      if name.split(".")[0] == "duckdb"]
+    assert not offenders, offenders

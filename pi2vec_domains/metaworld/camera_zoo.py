@@ -18,9 +18,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from pi2vec_domains.protocol import STATE_INPUT, image_input
+from pi2vec_domains.protocol import STATE_INPUT, EpisodeChunk, image_input
 from pi2vec_domains.metaworld import ACTION_DIM, OBSERVATION_DIM
-from pi2vec_domains.metaworld.collection import DatasetConfig, Episode, collect_demonstrations
+from pi2vec_domains.metaworld.collection import DatasetConfig, collect_demonstrations
 from pi2vec_domains.metaworld.envs import check_task
 from pi2vec_core.seeding import seeded
 
@@ -101,11 +101,11 @@ def _frames_tensor(frames: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(frames).permute(0, 3, 1, 2).float() / 255.0
 
 
-def train_camera_bc(episodes: list[Episode], run: CameraBCRun, config: CameraZooConfig) -> list[tuple[int, nn.Module]]:
+def train_camera_bc(episodes: list[EpisodeChunk], run: CameraBCRun, config: CameraZooConfig) -> list[tuple[int, nn.Module]]:
     """MSE behaviour cloning on (frame, state) -> action; a frozen copy at each checkpoint step."""
     used = episodes[: run.episodes]
-    frames = np.concatenate([e.views[config.camera][:-1] for e in used])
-    states = np.concatenate([e.observations[:-1] for e in used])
+    frames = np.concatenate([e.frames[config.camera][:-1] for e in used])
+    states = np.concatenate([e.states[:-1] for e in used])
     actions = np.clip(np.concatenate([e.actions[:-1] for e in used]), -1, 1)
     std = states.std(0)
     mean, std = states.mean(0), np.where(std > 1e-6, std, 1.0)

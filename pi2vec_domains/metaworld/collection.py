@@ -1,9 +1,10 @@
-"""Offline data and ground truth in Metaworld: demonstrations, rollouts.
+"""Offline data and ground truth in Metaworld: demonstrations (the protocol's episodes), rollouts.
 
-Episode layout (RLDS-style): an episode of T transitions has T + 1 rows. Row t holds the
+Episode layout (the protocol's rows): an episode of T transitions has T + 1 rows. Row t holds the
 state s_t, the action a_t taken there, the reward r_t of the transition s_t -> s_{t+1}, and
-whether s_t is a success state. The last row (``is_last``) holds s_T with a zero action and
-reward; in Metaworld it is a truncation (``is_terminal`` False), so ψ bootstraps from it.
+(``columns["success"]``) whether s_t is a success state. The last row (``is_last``) holds s_T with
+a zero action and reward; in Metaworld it is a truncation (``is_terminal`` False), so ψ bootstraps
+from it. Each episode is one ``EpisodeChunk``, also carrying its task and reset seed per row.
 """
 
 from __future__ import annotations
@@ -16,9 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pi2vec_domains.metaworld.envs import ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, EnvConfig, MetaworldEnv, check_task, scripted_expert
-from pi2vec_domains.protocol import STATE_INPUT, camera_of, image_input
+from pi2vec_domains.metaworld.envs import (ACTION_DIM, DEFAULT_CAMERAS, MAX_EPISODE_STEPS, OBSERVATION_DIM, EnvConfig,
+                                           MetaworldEnv, check_task, scripted_expert)
+from pi2vec_domains.protocol import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_of, image_input
 from pi2vec_domains.metaworld.experts import load_metaworld_policy as load_policy
+
+# steps.parquet of a collected dataset: the protocol's columns (no final_step) with task, episode_seed, success
+ROW_COLUMNS = ("task", "episode", "episode_seed", "step", "observation", "action", "reward", "success",
+               "is_first", "is_last", "is_terminal")
 
 
 @dataclass(frozen=True)
@@ -76,33 +82,6 @@ class DatasetConfig:
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
 
 
-@dataclass(frozen=True)
-class Episode:
-    """One trajectory as arrays of T + 1 rows (see the module doc).
-
-    Attributes:
-      task, episode, seed: which task, its global episode index, its reset seed.
-      observations: [T+1, 39] float32.
-      actions: [T+1, 4] float32 (last row zero).
-      rewards: [T+1] float32 (last row zero).
-      successes: [T+1] bool, s_t is a success state.
-      views: camera -> [T+1, H, W, 3] uint8 (empty without cameras).
-    """
-
-    task: str
-    episode: int
-    seed: int
-    observations: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    successes: np.ndarray
-    views: dict[str, np.ndarray]
-
-    @property
-    def transitions(self) -> int:
-        return len(self.observations) - 1
-
-
 def episode_seed(base_seed: int, task_index: int, episode: int) -> int:
     """Reset seed of an episode: distinct per (seed, task, episode), stable across runs."""
     return int(np.random.SeedSequence([base_seed, task_index, episode]).generate_state(1)[0])
@@ -154,8 +133,9 @@ def behaviour_policy(config: DatasetConfig, task: str) -> Callable[[np.ndarray],
     return lambda observation: policy.act(observation[None])[0]
 
 
-def collect_demonstrations(config: DatasetConfig, progress: Callable[[int, int], None] | None = None) -> Iterator[Episode]:
-    """Yield the dataset's episodes, task by task: the behaviour policy plus seeded noise."""
+def collect_demonstrations(config: DatasetConfig,
+                           progress: Callable[[int, int], None] | None = None) -> Iterator[EpisodeChunk]:
+    """Yield the dataset's episodes, one chunk each, task by task: the behaviour policy plus seeded noise."""
     total = len(config.tasks) * config.episodes_per_task
     done = 0
     render = bool(config.cameras)
@@ -177,12 +157,39 @@ def collect_demonstrations(config: DatasetConfig, progress: Callable[[int, int],
                 views = {}
                 if render:
                     views = {camera: np.stack([f[i] for f in frames]) for i, camera in enumerate(config.cameras)}
-                yield Episode(task, done, seed, obs, actions, rewards, successes, views)
+                rows = len(obs)
+                is_last = np.arange(rows) == rows - 1
+                yield EpisodeChunk(done, obs, actions, rewards, is_last, np.zeros(rows, bool), views,
+                                   columns={"task": np.full(rows, task), "episode_seed": np.full(rows, seed, np.int64),
+                                            "success": successes})
                 done += 1
                 if progress is not None:
                     progress(done, total)
         finally:
             env.close()
+
+
+@dataclass
+class MetaworldDataset:
+    """The Metaworld domain behind the protocol for one ``DatasetConfig``: its spec and collected episodes."""
+
+    config: DatasetConfig
+    progress: Callable[[int, int], None] | None = None
+    name = "metaworld"
+    row_columns = ROW_COLUMNS
+
+    @property
+    def spec(self) -> DatasetSpec:
+        side = self.config.resolution
+        return DatasetSpec(OBSERVATION_DIM, ACTION_DIM, {c: (side, side) for c in self.config.cameras}, (-1.0, 1.0))
+
+    @property
+    def simulator(self) -> "MetaworldSimulator | None":
+        """Ground truth of a one-task dataset's task (several tasks: ``MetaworldSimulator(task)`` each)."""
+        return MetaworldSimulator(self.config.tasks[0]) if len(self.config.tasks) == 1 else None
+
+    def episodes(self) -> Iterator[EpisodeChunk]:
+        return collect_demonstrations(self.config, self.progress)
 
 
 @dataclass(frozen=True)

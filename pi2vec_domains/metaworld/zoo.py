@@ -150,7 +150,7 @@ def make_zoo(config: ZooConfig) -> list[ZooMember]:
         demos = list(collect_demonstrations(demo_config))
     for run in config.bc_runs:
         used = demos[: run.episodes]
-        observations = np.concatenate([e.observations[:-1] for e in used])
+        observations = np.concatenate([e.states[:-1] for e in used])
         actions = np.concatenate([e.actions[:-1] for e in used])
         for step, module in train_behaviour_cloning(observations, actions, run, config):
             members.append(ZooMember(
