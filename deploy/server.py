@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import signal
 import subprocess
 import sys
 import time
@@ -56,9 +57,20 @@ def is_healthy(url: str) -> bool:
         return False
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM it when the process that started it dies (Linux), even by kill -9,
+    so a killed run leaves no temporary server behind. Elsewhere a no-op (stop() still runs on a clean exit)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, log: Path | None = None,
-                 timeout: float = 120.0, ui: bool = True) -> subprocess.Popen:
-    """Start ``prefect server start`` in the background and wait until /api/health answers.
+                 timeout: float = 120.0, ui: bool = True, die_with_parent: bool = False) -> subprocess.Popen:
+    """Start ``prefect server start`` in the background and wait until /api/health answers
+    (``die_with_parent``: a temporary server, stopped by the kernel if this process dies).
 
     Raises RuntimeError (with the server's log tail) if it exits or does not come up in time.
     """
@@ -75,6 +87,7 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
         [sys.executable, "-m", "prefect", "server", "start", "--host", host, "--port", str(port),
          *([] if ui else ["--no-ui"])],
         stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+        preexec_fn=_die_with_parent if die_with_parent else None,
     )
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -135,7 +148,7 @@ def prefect_api(timeout: float | None = None, on_start=None):
         with _one_start_at_a_time(home, timeout):
             port = free_port()
             process = start_server(home, port=port, log=home / "pi2vec-temporary-server.log", timeout=timeout,
-                                   ui=False)
+                                   ui=False, die_with_parent=True)
     except RuntimeError as error:
         raise TemporaryServerError(
             f"could not start a temporary Prefect server for this run: {error}\n"

@@ -75,3 +75,26 @@ def save_checkpoint(path: Path, seed: int) -> str:
 def flat(output: str) -> str:
     """CLI output without rich's box drawing and line wrapping."""
     return " ".join(output.replace("│", " ").split())
+
+
+def servers_of(prefect_home: str | Path) -> list[str]:
+    """PIDs of live Prefect server processes started with this PREFECT_HOME."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and f"PREFECT_HOME={prefect_home}".encode() in (proc / "environ").read_bytes() \
+                    and b"server" in (proc / "cmdline").read_bytes():
+                found.append(proc.name)
+        except OSError:
+            continue
+    return found
+
+
+def no_server_outlives(prefect_home: str | Path, timeout: float = 30.0) -> list[str]:
+    """Wait until no server of ``prefect_home`` is alive (a dying one takes a moment); what is left."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while (left := servers_of(prefect_home)) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    return left

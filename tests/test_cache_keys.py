@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import no_server_outlives
 from storage.catalog import Catalog
 from tasks.code_digest import code_modules
 from tasks.data import build_zoo, collect_dataset, measure_return
@@ -146,14 +147,7 @@ def first_run(project, store, cold_env) -> dict:
 def test_first_run_with_a_cold_prefect_home_on_busy_cpus_succeeds(first_run, cold_env):
     assert completed(first_run, "train-psi") == ZOO * 4
     assert (Path(cold_env["PREFECT_HOME"]) / "pi2vec-temporary-server.log").is_file()
-    leftover = []
-    for proc in Path("/proc").iterdir():
-        try:
-            if proc.name.isdigit() and cold_env["PREFECT_HOME"].encode() in (proc / "environ").read_bytes() \
-                    and b"server" in (proc / "cmdline").read_bytes():
-                leftover.append(proc.name)
-        except OSError:
-            continue
+    leftover = no_server_outlives(cold_env["PREFECT_HOME"])
     assert not leftover, f"the temporary server outlived the run: pids {leftover}"
 
 

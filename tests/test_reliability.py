@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from conftest import no_server_outlives
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,11 +29,13 @@ def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Pa
     env = {**os.environ, "PREFECT_HOME": str(workdir / f".prefect-{store.name}")}
     env.pop("PREFECT_API_URL", None)
     out = open(log or workdir / f"{store.name}.log", "ab")
-    return subprocess.Popen(
+    process = subprocess.Popen(
         [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(config), "--store", str(store),
          "--reports", str(workdir / f"reports-{store.name}")],
         cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
     )
+    process.prefect_home = env["PREFECT_HOME"]
+    return process
 
 
 def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: float = 600) -> tuple[int, str]:
@@ -44,6 +47,8 @@ def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: 
 
 
 def kill_when(process: subprocess.Popen, condition, timeout: float = 300) -> None:
+    """kill -9 the run's process group once ``condition()`` holds; its temporary server must die with it
+    (the server runs in a session of its own, out of reach of the group kill)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if process.poll() is not None:
@@ -51,6 +56,8 @@ def kill_when(process: subprocess.Popen, condition, timeout: float = 300) -> Non
         if condition():
             os.killpg(process.pid, signal.SIGKILL)
             process.wait(30)
+            leftover = no_server_outlives(process.prefect_home)
+            assert not leftover, f"the temporary server outlived the killed run: pids {leftover}"
             return
         time.sleep(0.2)
     os.killpg(process.pid, signal.SIGKILL)
@@ -238,3 +245,4 @@ def test_ctrl_c_during_training_stops_within_seconds_and_marks_the_run_interrupt
     assert seconds < 10, f"{seconds:.1f} s after Ctrl-C\n{output[-3000:]}"
     assert process.returncode == 130 and "the run is marked interrupted" in output, output[-3000:]
     assert Catalog(store).query("select status from runs") == [("interrupted",)]
+    assert not no_server_outlives(process.prefect_home)  # stopped on the way out
