@@ -12,8 +12,6 @@ Records are written to a temporary name and renamed, so a kill leaves no half-wr
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
@@ -22,6 +20,8 @@ from prefect.filesystems import LocalFileSystem
 from prefect.serializers import Serializer
 from prefect.utilities.asyncutils import run_sync_in_worker_thread
 from prefect._internal.compatibility.async_dispatch import async_dispatch
+
+from storage.files import atomic_file
 
 SERIALIZER_TYPE = "pi2vec-json"
 
@@ -75,17 +75,10 @@ def checked_record(content: bytes, label: str) -> bytes:
 
 
 def _write_atomically(path: Path, content: bytes) -> str:
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists() and not path.is_file():
         raise ValueError(f"Path {path} already exists and is not a file.")
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(content)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as out:
+        out.write(content)
     return str(path)
 
 
