@@ -17,10 +17,11 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "300")
 
 from flows.pipeline import pipeline  # noqa: E402
+from pi2vec_core.evaluation import METRICS  # noqa: E402
+from pi2vec_core.reporting import HEADERS  # noqa: E402
 from pi2vec_core.study import JOINED  # noqa: E402
 
 TASKS = ("assembly-v3", "button-press-v3", "bin-picking-v3", "drawer-open-v3")
-METRICS = ("nmae", "spearman", "regret_at_1")
 
 # What these 2-core machines run in the default benchmark set, and the paper's own settings.
 SCALES = {
@@ -122,7 +123,7 @@ def run_setting(name: str, config: dict, store: Path, work: Path, dask_workers: 
 
 def row_means(evaluation: dict) -> dict[str, dict[str, float]]:
     """representation -> metric -> mean over the CV repeats."""
-    return {r["representation"]: {m: r[m]["mean"] for m in METRICS} for r in evaluation["rows"]}
+    return {r["representation"]: {m: r[m]["mean"] for m in METRICS if m in r} for r in evaluation["rows"]}
 
 
 def setting_rows(heading: str, evaluation: dict) -> dict[str, dict[str, float]]:
@@ -146,12 +147,16 @@ def oracle_best_phi(rows: dict[str, dict[str, float]]) -> dict[str, float]:
 def average_table(per_setting: list[dict[str, dict[str, float]]]) -> str:
     """Markdown: mean ± 1.96 s.e. over settings of each representation's metrics (paper's Table 2 form)."""
     names = list(dict.fromkeys(n for rows in per_setting for n in rows))
-    lines = ["| representation | NMAE ↓ | Spearman ↑ | regret@1 ↓ | settings |", "|---|---|---|---|---|"]
+    lines = ["| representation | " + " | ".join(HEADERS[m] for m in METRICS) + " | settings |",
+             "|---|" + "---|" * (len(METRICS) + 1)]
     for name in names:
         present = [rows[name] for rows in per_setting if name in rows]
         cells = []
         for metric in METRICS:
-            values = np.array([r[metric] for r in present])
+            values = np.array([r[metric] for r in present if metric in r])  # settings run before a metric existed
+            if len(values) == 0:
+                cells.append("n/a")
+                continue
             half = 1.96 * values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
             cells.append(f"{values.mean():.3f} ± {half:.3f}")
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {len(present)} |")

@@ -8,7 +8,8 @@
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper") and SFConfig overrides
-    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, fqe, offline
+    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, fqe, offline,
+                  demonstrations
     [selection]   budget, rule, beta, prior, level, neighbours (intervals and `pi2vec next`)
 """
 
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from pi2vec_domains.registry import DatasetConfig
+from pi2vec_core.baselines import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.study import DEFAULT_ANSWER, DEFAULT_PREDICTOR, StudyConfig, check_answer
@@ -91,6 +93,8 @@ class EvaluationConfig:
 
     ``canonical_states``: "uniform" (one state per trajectory at random, the paper's default) or
     "first" (each trajectory's first state: the paper's coverage ablation).
+    ``demonstrations``: the episodes whose logged actions the action-MSE baseline compares each policy's
+    with (empty: the dataset's mark from `pi2vec import --demonstrations`, else every episode).
     """
 
     folds: int = 3
@@ -103,8 +107,11 @@ class EvaluationConfig:
     predictor: str = DEFAULT_PREDICTOR
     fqe: bool = True
     offline: bool = True
+    demonstrations: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        if any(episode < 0 for episode in self.demonstrations):
+            raise ValueError(f"evaluation.demonstrations={list(self.demonstrations)}: episode ids are >= 0")
         if self.folds < 2:
             raise ValueError(f"evaluation.folds={self.folds}: cross-validation needs at least 2 folds")
         if self.repeats < 1:
@@ -124,6 +131,10 @@ class EvaluationConfig:
     def canonical(self) -> dict:
         """How D_can is drawn, as the training and aggregation tasks take it."""
         return {"seed": self.canonical_seed, "first_state_only": self.canonical_states == "first"}
+
+    def demonstration_episodes(self, dataset: dict) -> tuple[list[int] | None, str]:
+        """(episodes, where the mark came from) for the action-MSE baseline on ``dataset`` (its record)."""
+        return demonstration_mark(self.demonstrations, dataset.get("demonstrations"))
 
     def catalog_key(self, dataset_key: str) -> str:
         """Key of this D_can's Ψ/baseline rows: a store may hold several D_can of one dataset."""

@@ -352,7 +352,8 @@ def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: l
     branches = [{"policy_id": p["policy_id"], "actions": actions[p["policy_id"]], "psi": trained[p["policy_id"]]["psi"],
                  "fqe": trained[p["policy_id"]]["fqe"]} for p in policies]
     future = submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset["key"]),
-                             dataset_path=dataset["path"], canonical=config.evaluation.canonical, branches=branches)
+                             dataset_path=dataset["path"], canonical=config.evaluation.canonical, branches=branches,
+                             demonstrations=config.evaluation.demonstration_episodes(dataset)[0])
     written = ledger.settle({"aggregate": future})["aggregate"]
     if isinstance(written, Exception):
         raise written

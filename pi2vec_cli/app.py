@@ -272,9 +272,12 @@ def import_command(
     store: Path = StoreOption,
     replace: bool = typer.Option(False, "--replace", help="let NAME point at this data when it holds other data "
                                  "(the runs on the old data are retired; the next run ranks on the new)"),
+    demonstrations: str = typer.Option(None, "--demonstrations", help="episodes whose logged actions are "
+                                       "demonstrations, e.g. 0-5,9 (the action-MSE baseline compares each policy "
+                                       "with them; default: an is_demonstration column, else every episode)"),
 ):
     """Validate and import an offline dataset into the store (streamed; the same bytes again: a cache hit)."""
-    from storage.importers import import_dataset
+    from storage.importers import import_dataset, parse_episode_list
 
     store = checked_store(store)
     last = [0.0]
@@ -286,7 +289,8 @@ def import_command(
 
     started = time.perf_counter()
     try:
-        result = import_dataset(store, kind, source, name, progress, replace=replace)
+        episodes = None if demonstrations is None else parse_episode_list(demonstrations)
+        result = import_dataset(store, kind, source, name, progress, replace=replace, demonstrations=episodes)
     except (ValueError, FileNotFoundError) as error:
         typer.secho(f"pi2vec import: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(2) from None

@@ -30,14 +30,14 @@ def print_run_result(result: dict, store: Path, elapsed: float) -> None:
 
 def print_evaluation(evaluation: dict) -> None:
     """One setting's metrics table, interval coverage, ranking and recommendation."""
-    from storage.reports import HEADERS, answer_line, results_table
+    from storage.reports import HEADERS, answer_line, demonstrations_line, results_table
 
-    typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|---|---|---|")
+    typer.echo("| representation | " + " | ".join(h for _, h in HEADERS) + " |\n|---|" + "---|" * len(HEADERS))
     for row in results_table(evaluation):
         typer.echo("| " + " | ".join(row) + " |")
-    answer = answer_line(evaluation)
-    if answer:
-        typer.echo("\n" + answer)
+    for line in (demonstrations_line(evaluation), answer_line(evaluation)):
+        if line:
+            typer.echo("\n" + line)
     calibrated = evaluation.get("calibration")
     if calibrated:
         typer.echo(f"\nGP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
@@ -83,6 +83,9 @@ def print_import_result(kind: str, name: str, result: dict, seconds: float) -> N
     if bounds:
         typer.echo(f"  action bounds checked on every policy: [{bounds[0]:g}, {bounds[1]:g}] "
                    f"(from {result.get('action_bounds_from') or 'the source'})")
+    marked = result.get("demonstrations")
+    typer.echo(f"  demonstrations (the action-MSE baseline's reference): "
+               + (f"{len(marked)} episodes" if marked else "none marked, so every episode (--demonstrations 0-5,9)"))
     for camera, frames in sorted((result.get("frames") or {}).items()):
         if frames.get("lossy"):
             typer.secho(f"  note: camera {camera}: frames are lossy ({frames['encoding']}): they differ from what "

@@ -1,4 +1,5 @@
-"""Baselines that π2vec is compared with: scalar FQE (off-policy evaluation).
+"""Baselines that π2vec is compared with: scalar FQE (off-policy evaluation) and the held-out
+action error a team already has (its checkpoints' validation loss on demonstrations).
 
 The Actions baseline (AOPS) is ``aggregate.actions_representation``.
 """
@@ -8,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from pi2vec_core.successor import SFConfig, TrainingResult, Transitions, train_successor_features
-from pi2vec_core.validation import check_rank
+from pi2vec_core.validation import check_finite, check_rank
 
 
 def train_fqe(
@@ -50,3 +51,62 @@ def fqe_values(result: TrainingResult, inputs: np.ndarray, policy_actions: np.nd
     """
     q = result.model.predict(inputs, policy_actions)
     return q[..., 0].mean(axis=-1)
+
+
+def demonstration_mark(configured, imported) -> tuple[list[int] | None, str]:
+    """(episodes, where the mark came from) for the action error: the config's list, else the
+    import's mark, else every episode (None)."""
+    if configured:
+        return sorted({int(e) for e in configured}), "evaluation.demonstrations"
+    if imported:
+        return sorted({int(e) for e in imported}), "marked at import"
+    return None, "none marked: every episode"
+
+
+def demonstration_rows(episode_ids: np.ndarray, is_last: np.ndarray, final_step: np.ndarray | None,
+                       demonstrations) -> np.ndarray:
+    """[T] bool: the rows of the ``demonstrations`` episodes (None: every episode) whose logged
+    action was taken (not an episode's last row, unless it records a final step).
+
+    Raises ValueError naming the episodes the dataset does not have."""
+    check_rank("episode_ids", episode_ids, 1)
+    taken = ~np.asarray(is_last, bool)
+    if final_step is not None:
+        taken |= np.asarray(final_step, bool)
+    if demonstrations is None:
+        return taken
+    wanted = np.unique(np.asarray(list(demonstrations), dtype=np.int64))
+    present = np.unique(episode_ids)
+    unknown = np.setdiff1d(wanted, present)
+    if len(unknown):
+        raise ValueError(f"demonstration episodes {unknown.tolist()} are not in the dataset (its episodes are "
+                         f"{present.min()}..{present.max()}, {len(present)} in all)")
+    return taken & np.isin(episode_ids, wanted)
+
+
+def action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, rows: np.ndarray) -> float:
+    """Mean squared error of a policy's actions against the logged ones on ``rows`` (mean over rows and
+    action dimensions): the held-out action error. Lower is better; no return is used.
+
+    Args:
+      policy_actions: [T, A] π(s_t) on every dataset row.
+      dataset_actions: [T, A] the logged actions.
+      rows: [T] bool, e.g. ``demonstration_rows``.
+    """
+    check_rank("policy_actions", policy_actions, 2)
+    if policy_actions.shape != dataset_actions.shape:
+        raise ValueError(f"policy_actions {policy_actions.shape} and dataset_actions {dataset_actions.shape} differ: "
+                         "one action per dataset row")
+    rows = np.asarray(rows, bool)
+    if not rows.any():
+        raise ValueError("no dataset row is a demonstration step: mark demonstrations with whole episodes")
+    check_finite("policy_actions", policy_actions[rows])
+    error = policy_actions[rows].astype(np.float64) - dataset_actions[rows].astype(np.float64)
+    return float(np.mean(error**2))
+
+
+def action_error_representation(mse: np.ndarray) -> np.ndarray:
+    """[P, 1] log action error: the 1-d representation a regressor fits (errors span orders of
+    magnitude across checkpoints; on the log scale a linear fit is not dominated by the worst)."""
+    mse = np.asarray(mse, dtype=np.float64)
+    return np.log(mse + 1e-12)[:, None]

@@ -5,7 +5,10 @@ policy set (max V − min V), following the π2vec paper (§4, Appendix "Metrics
 
 - NMAE      = mean_i |V_i − V̂_i| / range
 - regret@1  = (max_i V_i − V_j*) / range, j* = argmax_i V̂_i (ties: mean V over the tied j*)
-- Spearman ρ between V and V̂ on the fold (NaN for a fold of one; 0 when either is constant)
+- Spearman ρ and Pearson r between V and V̂ on the fold (NaN for a fold of one; 0 when either is constant)
+- MMRV      = mean_i max_j |V_i − V_j| · [V̂ orders i, j unlike V] / range: the mean maximum rank
+  violation of SimplerEnv (Li et al. 2024), each violation weighted by the return gap it costs
+  (NaN for a fold of one)
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from sklearn.preprocessing import StandardScaler
 
 from pi2vec_core.validation import check_finite, check_rank
 
-METRICS = ("nmae", "spearman", "regret_at_1")
+METRICS = ("nmae", "spearman", "regret_at_1", "pearson", "mmrv")
 
 
 @dataclass(frozen=True)
@@ -115,12 +118,39 @@ def spearman(values: np.ndarray, predictions: np.ndarray) -> float:
     return float(stats.spearmanr(values, predictions).statistic)
 
 
+def pearson(values: np.ndarray, predictions: np.ndarray) -> float:
+    """Pearson correlation; NaN with fewer than two policies, 0.0 when either side is constant."""
+    _check_pair(values, predictions)
+    if len(values) < 2:
+        return float("nan")
+    if np.ptp(values) == 0 or np.ptp(predictions) == 0:
+        return 0.0
+    return float(np.corrcoef(values, predictions)[0, 1])
+
+
+def mmrv(values: np.ndarray, predictions: np.ndarray, value_range: float) -> float:
+    """Mean maximum rank violation / value_range; NaN with fewer than two policies.
+
+    A pair (i, j) is violated when the predictions order it unlike the values; its cost is
+    |V_i − V_j|. A tie in the predictions of two policies of different value counts for the better one.
+    """
+    _check_pair(values, predictions)
+    if len(values) < 2:
+        return float("nan")
+    value_order = values[:, None] > values[None, :]
+    predicted_order = predictions[:, None] > predictions[None, :]
+    violations = np.abs(values[:, None] - values[None, :]) * (value_order != predicted_order)
+    return float(violations.max(axis=1).mean() / value_range)
+
+
 def fold_metrics(values: np.ndarray, predictions: np.ndarray, value_range: float) -> dict[str, float]:
-    """All three metrics on one held-out fold."""
+    """Every metric of METRICS on one held-out fold."""
     return {
         "nmae": nmae(values, predictions, value_range),
         "spearman": spearman(values, predictions),
         "regret_at_1": regret_at_1(values, predictions, value_range),
+        "pearson": pearson(values, predictions),
+        "mmrv": mmrv(values, predictions, value_range),
     }
 
 
@@ -254,7 +284,7 @@ def cross_validate(
       regression: the linear model.
 
     Returns:
-      CVResult with per-fold NMAE, Spearman ρ and regret@1 and their means with 95% intervals.
+      CVResult with every metric of METRICS per fold and their means with 95% intervals.
     """
     _check_training_set(representations, values, min_policies=2)
     splits = cv_splits(len(values), folds, repeats, seed)

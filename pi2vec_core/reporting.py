@@ -6,7 +6,8 @@ from collections.abc import Mapping
 
 from pi2vec_core.evaluation import METRICS, CVResult
 
-HEADERS = {"nmae": "NMAE ↓", "spearman": "Spearman ρ ↑", "regret_at_1": "regret@1 ↓"}
+HEADERS = {"nmae": "NMAE ↓", "spearman": "Spearman ρ ↑", "regret_at_1": "regret@1 ↓", "pearson": "Pearson r ↑",
+           "mmrv": "MMRV ↓"}
 
 
 def format_cell(result: CVResult, metric: str) -> str:

@@ -28,6 +28,10 @@ from pi2vec_core.uncertainty import Evidence, GPConfig, posterior
 
 BEST_PHI = "π2vec BEST-φ"
 ACTIONS = "Actions"
+# A team's validation loss: each policy's action error on the demonstrations, scored as it is (lower
+# error ranks higher, nothing fitted) and, as log error, a 1-d representation regressed like the others.
+ACTION_MSE = "action MSE (no fit)"
+ACTION_MSE_FIT = "action MSE (fit)"
 JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into one representation
 
 # The product's answer: which representations the ranking chooses among by inner CV.

@@ -37,7 +37,7 @@ import pyarrow.parquet as pq
 from pi2vec_domains.protocol import STATE_INPUT, DatasetSpec, EpisodeChunk, camera_of
 from pi2vec_domains.registry import DatasetImportError, ImportedDomain
 from storage.datasets import (MANIFEST, DatasetIntegrityError, decode_frames, frame_column,
-                              read_manifest, verify_dataset)
+                              read_manifest, read_steps, verify_dataset)
 from storage.dataset_writer import write_dataset
 from storage.files import sha256_file, sha256_json
 from storage.import_names import read_import_entry, write_import_entry
@@ -125,11 +125,17 @@ def _runs_on_dataset(store: str | Path, key: str) -> list[dict]:
 
 
 def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
-                   progress: Progress | None = None, replace: bool = False) -> dict:
+                   progress: Progress | None = None, replace: bool = False,
+                   demonstrations: list[int] | None = None) -> dict:
     """Validate and import ``source`` as ``name``; return key, path, rows, episodes, spec, ``cached``,
     ``frames`` (camera -> encoding, lossy), ``skipped_features``, ``action_bounds_from``, ``removed_temp``
-    (stale temp directories removed) and ``replaced`` (the entry ``name`` pointed at before, with the
-    runs that used it, or None).
+    (stale temp directories removed), ``replaced`` (the entry ``name`` pointed at before, with the
+    runs that used it, or None) and ``demonstrations``.
+
+    ``demonstrations``: the episodes whose logged actions are demonstrations (the action-MSE baseline's
+    reference); None: the name's earlier mark of the same data, else the source's (an ``is_demonstration``
+    column of our Parquet layout), else none. Recorded in the name's entry, not in the data: a
+    new mark re-imports nothing and keeps every cache entry.
 
     Raises DatasetImportError (bad data: the store is unchanged), DatasetNameTakenError (``name`` holds
     other data and ``replace`` is False) or FileNotFoundError.
@@ -154,6 +160,7 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
             f"dataset name {name!r} already holds {what}, as {previous.get('key')}; this import would be {key}: "
             f"import under another --name, or pass --replace to point {name!r} at the new data "
             "(the runs on the old data are then marked superseded)")
+    source_mark = parquet_demonstrations(path) if kind == "parquet" else None  # validated before any write
     final = Path(store) / "datasets" / key
     cached = (final / MANIFEST).is_file()
     if cached:
@@ -172,6 +179,12 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
             progress=None if progress is None else lambda rows: progress(rows, time.perf_counter() - started),
             hold=_owned)
     manifest = read_manifest(final)
+    if demonstrations is None and previous is not None and previous.get("key") == key:
+        demonstrations = previous.get("demonstrations")
+    if demonstrations is None:
+        demonstrations = source_mark
+    if demonstrations is not None:
+        demonstrations = checked_demonstrations(final, demonstrations, name)
     replaced = None
     if previous is not None and previous.get("key") != key:
         from storage.catalog import Catalog
@@ -183,10 +196,59 @@ def import_dataset(store: str | Path, kind: str, source: str | Path, name: str,
     entry = {"name": name, "key": key, "kind": kind, "source": str(path.resolve()), "rows": manifest["rows"],
              "episodes": manifest["episodes"], "spec": manifest["spec"], "frames": manifest.get("frames", {}),
              "skipped_features": manifest.get("skipped_features", {}), "source_sha256": digest,
-             "importer_version": IMPORTER_VERSION}
+             "importer_version": IMPORTER_VERSION, "demonstrations": demonstrations}
     write_import_entry(store, entry)
     return {**entry, "path": str(final), "cached": cached, "action_bounds_from": manifest.get("action_bounds_from"),
             "removed_temp": [str(p) for p in removed_temp], "replaced": replaced}
+
+
+def checked_demonstrations(dataset: Path, episodes: list[int], name: str) -> list[int]:
+    """The marked episodes, sorted; DatasetImportError naming those the imported data lacks."""
+    present = np.unique(read_steps(dataset)["episode"])
+    wanted = sorted({int(e) for e in episodes})
+    unknown = sorted(set(wanted) - set(present.tolist()))
+    if unknown or not wanted:
+        raise DatasetImportError(f"--demonstrations: dataset {name!r} has no episode(s) {unknown or '(none given)'} "
+                                 f"(its episodes are {present.min()}..{present.max()}): list episode ids it has")
+    return wanted
+
+
+def parse_episode_list(text: str) -> list[int]:
+    """'0-5,9' -> [0, 1, 2, 3, 4, 5, 9]; DatasetImportError naming the bad part."""
+    episodes: set[int] = set()
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        low, dash, high = part.partition("-")
+        try:
+            first, last = int(low), int(high) if dash else int(low)
+        except ValueError:
+            raise DatasetImportError(f"--demonstrations {text!r}: {part!r} is not an episode id or a range "
+                                     "like 0-5") from None
+        if first < 0 or last < first:
+            raise DatasetImportError(f"--demonstrations {text!r}: {part!r} is not a range of episode ids >= 0")
+        episodes.update(range(first, last + 1))
+    if not episodes:
+        raise DatasetImportError(f"--demonstrations {text!r}: list episode ids, e.g. 0-5,9")
+    return sorted(episodes)
+
+
+def parquet_demonstrations(path: Path) -> list[int] | None:
+    """The episodes an ``is_demonstration`` column of our Parquet layout marks (None without the column).
+    The mark is per episode: an episode whose rows disagree is refused, naming it."""
+    steps_file = path / "steps.parquet"
+    if not steps_file.is_file() or "is_demonstration" not in _parquet_schema(steps_file, str(path)).names:
+        return None
+    table = _read_parquet(steps_file, f"parquet dataset {path}", ["episode", "is_demonstration"])
+    if not pa.types.is_boolean(table.schema.field("is_demonstration").type):
+        raise DatasetImportError(f"parquet dataset {path}: column 'is_demonstration' is "
+                                 f"{table.schema.field('is_demonstration').type}; it must be bool (docs/DATA.md)")
+    episode = table.column("episode").to_numpy()
+    flag = table.column("is_demonstration").to_numpy(zero_copy_only=False).astype(bool)
+    marked, unmarked = set(episode[flag].tolist()), set(episode[~flag].tolist())
+    mixed = sorted(marked & unmarked)
+    if mixed:
+        raise DatasetImportError(f"parquet dataset {path}: is_demonstration differs within episode(s) {mixed[:5]}: "
+                                 "mark whole episodes")
+    return sorted(int(e) for e in marked) or None  # a column with no episode marked marks none
 
 
 def _chunks(episode: int, states, actions, rewards, terminal_last: bool, frames: dict) -> Iterator[EpisodeChunk]:

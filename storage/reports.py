@@ -10,9 +10,11 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 
+from pi2vec_core.evaluation import METRICS  # noqa: E402
+from pi2vec_core.reporting import HEADERS as METRIC_HEADERS  # noqa: E402
 from storage.files import atomic_file  # noqa: E402
 
-HEADERS = (("nmae", "NMAE ↓"), ("spearman", "Spearman ρ ↑"), ("regret_at_1", "regret@1 ↓"))
+HEADERS = tuple((metric, METRIC_HEADERS[metric]) for metric in METRICS)
 
 
 def cell(summary: dict) -> str:
@@ -24,7 +26,8 @@ def cell(summary: dict) -> str:
 
 
 def results_table(evaluation: dict) -> list[list[str]]:
-    return [[row["representation"], *(cell(row[key]) for key, _ in HEADERS)] for row in evaluation["rows"]]
+    return [[row["representation"], *(cell(row[key]) if key in row else "n/a" for key, _ in HEADERS)]
+            for row in evaluation["rows"]]
 
 
 def interval_cell(entry: dict) -> str:
@@ -46,6 +49,17 @@ def frames_lines(evaluation: dict) -> list[str]:
             + " (the image encoders saw the decoded frames)."]
 
 
+def demonstrations_line(evaluation: dict) -> str | None:
+    """On which episodes the action-MSE rows compared each policy's actions with the logged ones."""
+    mark = evaluation.get("demonstrations")
+    if not mark or not mark.get("scored"):
+        return None
+    if mark["episodes"] is None:
+        return ("Action MSE: against the logged actions of every episode (none marked as demonstrations; mark them "
+                "with `pi2vec import ... --demonstrations`, an `is_demonstration` column, or evaluation.demonstrations).")
+    return f"Action MSE: against the logged actions of {mark['episodes']} demonstration episodes ({mark['source']})."
+
+
 def answer_line(evaluation: dict) -> str | None:
     """How the ranking was made: the answer rule, the representation it chose, the predictor."""
     answer = evaluation.get("answer")
@@ -59,7 +73,7 @@ def answer_line(evaluation: dict) -> str | None:
 def markdown(run_id: str, evaluation: dict) -> str:
     lines = [f"# pi2vec run {run_id}", "", f"Setting: **{evaluation['setting']}**, "
              f"{len(evaluation['values'])} measured policies; mean ± 95% interval over cross-validation folds.", "",
-             "| representation | " + " | ".join(h for _, h in HEADERS) + " |", "|---|---|---|---|"]
+             "| representation | " + " | ".join(h for _, h in HEADERS) + " |", "|---|" + "---|" * len(HEADERS)]
     lines += ["| " + " | ".join(row) + " |" for row in results_table(evaluation)]
     lines += frames_lines(evaluation)
     calibrated = evaluation.get("calibration")
@@ -67,9 +81,9 @@ def markdown(run_id: str, evaluation: dict) -> str:
         lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
                       f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out measured returns "
                       f"(mean width {calibrated['mean_width']:.1f})."]
-    answer = answer_line(evaluation)
-    if answer:
-        lines += ["", answer]
+    for line in (demonstrations_line(evaluation), answer_line(evaluation)):
+        if line:
+            lines += ["", line]
     lines += ["", "![predicted vs true](scatter.png)", "", OWN_SCALE_NOTE, "", "![metrics](metrics.png)", "", "## Predicted ranking of unmeasured checkpoints", ""]
     if evaluation["ranking"]:
         lines += ["| rank | checkpoint | predicted return | GP mean [interval] | nearest measured | note | representation |",
@@ -152,11 +166,11 @@ def scatter_figure(evaluation: dict, path: Path) -> None:
 
 def metrics_figure(evaluation: dict, path: Path) -> None:
     rows = evaluation["rows"]
-    figure, axes = plt.subplots(1, 3, figsize=(12, 0.35 * len(rows) + 1.5))
+    figure, axes = plt.subplots(1, len(HEADERS), figsize=(4 * len(HEADERS), 0.35 * len(rows) + 1.5))
     names = [r["representation"] for r in rows]
     for axis, (key, title) in zip(axes, HEADERS):
-        means = [r[key]["mean"] for r in rows]
-        errors = [0 if r[key]["folds"] < 2 else (r[key]["high"] - r[key]["low"]) / 2 for r in rows]
+        means = [r[key]["mean"] if key in r else float("nan") for r in rows]  # a run before a metric existed
+        errors = [0 if key not in r or r[key]["folds"] < 2 else (r[key]["high"] - r[key]["low"]) / 2 for r in rows]
         axis.barh(names, means, xerr=errors, color="#4c72b0")
         axis.set_title(title, fontsize=10)
         axis.invert_yaxis()

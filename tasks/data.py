@@ -13,7 +13,7 @@ from pi2vec_domains.registry import DatasetConfig, collected_domain, is_expert_s
 from pi2vec_domains.registry import ZooConfig, make_zoo
 from storage.dataset_writer import write_collected_dataset
 from storage.datasets import dataset_spec, read_manifest, verify_dataset
-from storage.import_names import imported_dataset_path
+from storage.import_names import imported_dataset_path, read_import_entry
 from storage.files import sha256_json, store_relative
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress
@@ -50,7 +50,11 @@ def open_imported(store: str, name: str, cameras: list[str]) -> dict:
     if unknown:
         raise ValueError(f"dataset.cameras lists {unknown}, which dataset {name!r} does not have "
                          f"(it has {sorted(spec.cameras)})")
-    return dataset_ref(path, list(cameras) or sorted(spec.cameras), store)
+    ref = dataset_ref(path, list(cameras) or sorted(spec.cameras), store)
+    marked = (read_import_entry(store, name) or {}).get("demonstrations")
+    if marked:  # absent otherwise; evaluation only (no cached task reads it)
+        ref["demonstrations"] = marked
+    return ref
 
 
 @task(name="verify-dataset", cache_policy=NO_CACHE)

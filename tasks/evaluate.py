@@ -9,11 +9,21 @@ from prefect import task
 from prefect.artifacts import create_markdown_artifact
 from prefect.context import TaskRunContext
 
+from pi2vec_core.baselines import action_error_representation, demonstration_mark
 from pi2vec_core.encoders import transition_features
 from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
-from pi2vec_core.study import PsiLabel, StudyConfig, answer_pool, answer_row, ranking_representation, run_study
+from pi2vec_core.study import (
+    ACTION_MSE,
+    ACTION_MSE_FIT,
+    PsiLabel,
+    StudyConfig,
+    answer_pool,
+    answer_row,
+    ranking_representation,
+    run_study,
+)
 from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
@@ -69,11 +79,18 @@ def evaluate(
     labels = sorted(PsiLabel(*k) for k in psi if PsiLabel(*k).key in features)  # encoders no longer configured: out
     fitted = {ACTIONS: matrix(baselines["actions"], measured)}
     new = {ACTIONS: matrix(baselines["actions"], unmeasured)} if unmeasured else {}
+    unfitted = {}
+    errors = baselines.get("action_mse", {})
+    if all(p["policy_id"] in errors for p in policies):  # a catalog written before the baseline existed has none
+        measured_error = matrix(errors, measured)[:, 0]
+        fitted[ACTION_MSE_FIT] = action_error_representation(measured_error)
+        if unmeasured:
+            new[ACTION_MSE_FIT] = action_error_representation(matrix(errors, unmeasured)[:, 0])
+        unfitted[ACTION_MSE] = -measured_error
     for label in labels:
         fitted[label.row] = matrix(psi[(label.encoder, label.variant)], measured)
         if unmeasured:
             new[label.row] = matrix(psi[(label.encoder, label.variant)], unmeasured)
-    unfitted = {}
     if "fqe" in baselines:
         unfitted[FQE] = matrix(baselines["fqe"], measured)[:, 0]
     if evaluation.get("offline", True) and labels:
@@ -130,7 +147,10 @@ def evaluate(
     catalog.set_ranking_inputs(run_id, ranking_inputs(catalog_key, [label.key for label in labels],
                                                       [p["policy_id"] for p in policies], config,
                                                       selection_config.to_dict()))
+    demonstrations, marked_by = demonstration_mark(evaluation.get("demonstrations"), dataset.get("demonstrations"))
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],
+            "demonstrations": {"episodes": None if demonstrations is None else len(demonstrations),
+                               "source": marked_by, "scored": ACTION_MSE in unfitted},
             "ranking": ranking, "ranked_with": chosen, "calibration": calibrated,
             "lossy_frames": dataset.get("lossy_frames") or {},
             "answer": {"rule": config.answer, "predictor": config.predictor,

@@ -12,6 +12,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.aggregate import sample_canonical_states
+from pi2vec_core.baselines import action_mse, demonstration_rows
 from pi2vec_core.encoders import StateStatistics
 from pi2vec_domains.policies import PROBE_BATCH
 from pi2vec_domains.registry import load_policy
@@ -98,24 +99,32 @@ def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, a
 
 
 @task(name="aggregate", cache_policy=NO_CACHE)
-def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, branches: list[dict]) -> int:
-    """Write every policy's Ψ (one per encoder/variant), Actions and FQE rows into DuckDB, in one transaction.
+def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, branches: list[dict],
+              demonstrations: list[int] | None = None) -> int:
+    """Write every policy's Ψ (one per encoder/variant), Actions, action-MSE and FQE rows into DuckDB,
+    in one transaction.
 
     ``branches``: per policy, its policy_id, actions file, trained Ψ (label -> train-psi result)
-    and FQE result (or None). Uncached, like register-policies: a config switched back to an
-    earlier one must rewrite the rows that the run in between replaced (the catalog holds one Ψ
-    per key, the current one).
+    and FQE result (or None). ``demonstrations``: the episodes the action error is measured on (None:
+    every episode). Uncached, like register-policies: a config switched back to an earlier one must
+    rewrite the rows that the run in between replaced (the catalog holds one Ψ per key, the current one).
     """
-    _, canonical_rows = _dataset_arrays(dataset_path, canonical)
+    steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
+    try:
+        demo_rows = demonstration_rows(steps["episode"], steps["is_last"], steps.get("final_step"), demonstrations)
+    except ValueError as error:
+        raise ValueError(f"evaluation.demonstrations (or the dataset's mark): {error}: list episodes the dataset "
+                         "has") from None
     psi, baselines = [], []
     for branch in branches:
         pid = branch["policy_id"]
         for label, trained in branch["psi"].items():
             psi_label = PsiLabel.parse(label)
             psi.append((pid, psi_label.encoder, psi_label.variant, trained["sf_key"], trained["psi"]))
-        vector = policy_actions_representation(read_matrix(resolve_in_store(store, branch["actions"]["path"]), "action"),
-                                               canonical_rows)
+        policy_actions = read_matrix(resolve_in_store(store, branch["actions"]["path"]), "action")
+        vector = policy_actions_representation(policy_actions, canonical_rows)
         baselines.append((pid, "actions", vector.tolist()))
+        baselines.append((pid, "action_mse", [action_mse(policy_actions, steps["action"], demo_rows)]))
         if branch["fqe"] is not None:
             baselines.append((pid, "fqe", [branch["fqe"]["value"]]))
     Catalog(store).upsert_representations(dataset_key, psi, baselines)

@@ -9,8 +9,10 @@ from pi2vec_core.evaluation import (
     cross_validate,
     cv_splits,
     fit_reward_weights,
+    mmrv,
     nmae,
     offline_values,
+    pearson,
     predict_returns,
     regret_at_1,
     score_predictions,
@@ -45,6 +47,34 @@ def test_spearman_by_hand_with_ties_constants_and_single_fold():
     assert spearman(np.array([1.0, 2.0, 3.0]), np.array([5.0, 5.0, 9.0])) == pytest.approx(np.sqrt(3) / 2)
     assert spearman(np.array([1.0, 2.0, 3.0]), np.full(3, 4.0)) == 0.0
     assert np.isnan(spearman(np.array([1.0]), np.array([2.0])))
+
+
+def test_pearson_by_hand_with_constants_and_single_fold():
+    values = np.array([1.0, 2.0, 3.0])
+    assert pearson(values, 2 * values + 7) == pytest.approx(1.0)
+    # V̂ = [1, 1, 4]: centred [-1, -1, 2] against [-1, 0, 1] -> 3 / (√6 · √2)
+    assert pearson(values, np.array([1.0, 1.0, 4.0])) == pytest.approx(3 / np.sqrt(12))
+    assert pearson(values, np.full(3, 4.0)) == 0.0
+    assert np.isnan(pearson(np.array([1.0]), np.array([2.0])))
+
+
+def test_mmrv_by_hand_weights_each_violation_by_its_return_gap():
+    values = np.array([0.0, 1.0, 10.0])
+    assert mmrv(values, values * 3, 10.0) == 0.0  # the same order: no violation
+    # 1 and 2 swapped: each of them sees a violation of 9; policy 0 none -> (0 + 9 + 9) / 3 / 10
+    assert mmrv(values, np.array([0.0, 5.0, 4.0]), 10.0) == pytest.approx(0.6)
+    # 0 and 1 swapped: the cheap violation (gap 1) -> (1 + 1 + 0) / 3 / 10
+    assert mmrv(values, np.array([5.0, 4.0, 9.0]), 10.0) == pytest.approx(2 / 30)
+    # a tie between policies of different value is a violation, seen from the better one (SimplerEnv's form)
+    assert mmrv(values, np.array([1.0, 1.0, 2.0]), 10.0) == pytest.approx(1 / 30)
+    assert np.isnan(mmrv(np.array([1.0]), np.array([2.0]), 1.0))
+
+
+def test_every_metric_has_a_row_cell_in_the_cross_validation():
+    values = np.arange(9, dtype=float)
+    result = cross_validate(values[:, None], values, folds=3)
+    assert set(result.summary) == {"nmae", "spearman", "regret_at_1", "pearson", "mmrv"}
+    assert result.summary["pearson"].mean == pytest.approx(1.0) and result.summary["mmrv"].mean == 0.0
 
 
 def test_summary_interval_and_nan_folds():

@@ -80,7 +80,8 @@ def cli(*args):
 
 @pytest.fixture(scope="module")
 def imported(workspace):
-    return cli("import", "lerobot", workspace / "logs", "--name", "robot", "--store", workspace / "store")
+    return cli("import", "lerobot", workspace / "logs", "--name", "robot", "--store", workspace / "store",
+               "--demonstrations", "0-1")
 
 
 def test_import_reports_what_it_read(imported):
@@ -106,6 +107,9 @@ def test_user_checkpoints_only_get_metrics_and_a_ranking_per_camera_setting(work
     assert "on robot: 4 measured policies" not in output
     assert "on robot: 3 measured policies" in output and "on robot@corner: 3 measured policies" in output
     assert "| π2vec state |" in output and "| Actions |" in output
+    # the team's validation loss: on the 2 episodes marked at import, scored as it is and fitted
+    assert "| action MSE (no fit) |" in output and "| action MSE (fit) |" in output
+    assert "Action MSE: against the logged actions of 2 demonstration episodes (marked at import)" in output
     ranking = output.split("on robot@corner")[1]
     assert "1. camera-3" in ranking and "camera-0" in ranking.split("predicted ranking")[1].split("near:")[1]
     assert "1. state-3" in output.split("on robot@corner")[0]

@@ -185,6 +185,37 @@ def test_own_parquet_layout_round_trip_without_rewards(lerobot, tmp_path):
     assert result["frames"]["corner"] == {"encoding": "raw uint8 RGB", "lossy": False}
 
 
+def test_demonstrations_are_marked_by_a_column_or_the_cli_without_reimporting(lerobot, tmp_path):
+    source = Path(import_dataset(tmp_path / "first", "lerobot", lerobot, "robot")["path"])
+    layout = tmp_path / "team-layout"
+    shutil.copytree(source, layout)
+    (layout / "manifest.json").unlink()
+    table = pq.read_table(layout / "steps.parquet")
+    episode = table.column("episode").to_numpy()
+    pq.write_table(table.append_column("is_demonstration", pa.array(episode != 1)), layout / "steps.parquet")
+    store = tmp_path / "store"
+    marked = import_dataset(store, "parquet", layout, "team")
+    assert marked["demonstrations"] == [0, 2]
+    key = marked["key"]
+    result = runner.invoke(app, ["import", "parquet", str(layout), "--name", "team", "--store", str(store),
+                                 "--demonstrations", "1-2"])
+    assert result.exit_code == 0, result.output
+    assert "demonstrations (the action-MSE baseline's reference): 2 episodes" in flat(result.output)
+    again = import_dataset(store, "parquet", layout, "team")  # same data, no flag: the name keeps its mark
+    assert again["cached"] and again["key"] == key and again["demonstrations"] == [1, 2]
+    refused = runner.invoke(app, ["import", "parquet", str(layout), "--name", "team", "--store", str(store),
+                                  "--demonstrations", "0,7"])
+    assert refused.exit_code == 2 and "has no episode(s) [7]" in flat(refused.output)
+    bad = runner.invoke(app, ["import", "parquet", str(layout), "--name", "team", "--store", str(store),
+                              "--demonstrations", "0-x"])
+    assert bad.exit_code == 2 and "'0-x' is not an episode id or a range" in flat(bad.output)
+    assert import_dataset(store, "parquet", layout, "team")["demonstrations"] == [1, 2]  # refusals changed nothing
+    mixed = np.where(np.arange(len(episode)) == 3, False, episode != 1)
+    pq.write_table(table.append_column("is_demonstration", pa.array(mixed)), layout / "steps.parquet")
+    with pytest.raises(DatasetImportError, match=r"is_demonstration differs within episode\(s\) \[0\]"):
+        import_dataset(tmp_path / "other", "parquet", layout, "team")
+
+
 def _bad_lerobot(root: Path, fault: str) -> Path:
     path = write_lerobot_dataset(root / "logs", episodes=2, length=12, cameras=("corner",), size=16)
     video = path / "videos" / "observation.images.corner" / "chunk-000" / "file-000.mp4"

@@ -15,6 +15,7 @@ import pytest
 from prefect.testing.utilities import prefect_test_harness
 
 from flows.pipeline import pipeline
+from pi2vec_core.evaluation import METRICS
 from conftest import flat, save_checkpoint
 from storage.catalog import Catalog
 from tasks.result_records import checked_record
@@ -62,7 +63,7 @@ def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
     report_dir = Path(first["report_dir"])
     assert (report_dir / "report.html").is_file() and (report_dir / "scatter.png").is_file()
     (metric_rows,), = catalog.query("select count(*) from metrics where run_id = ?", [first["run_id"]])
-    assert metric_rows == 3 * len(first["evaluation"]["rows"]) + 1  # and the GP intervals' coverage
+    assert metric_rows == len(METRICS) * len(first["evaluation"]["rows"]) + 1  # and the GP intervals' coverage
 
 
 def test_rerun_is_all_cache_hits(store, first):

@@ -9,9 +9,11 @@ import pytest
 from flows.config import load_config
 from pi2vec_domains.policies import PolicyLoadError
 from pi2vec_domains.registry import policy_identity
+from pi2vec_core.evaluation import METRICS
 from pi2vec_core.study import PAPER_ANSWER, join_blocks
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
+from storage.datasets import read_steps
 from storage.files import resolve_in_store
 from tasks.data import build_zoo, collect_dataset, measure_return
 from tasks.evaluate import evaluate, recommend
@@ -117,7 +119,19 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     (count,), = catalog.query("select count(*) from psi")
     assert count == 5 * 4
     (baselines,), = catalog.query("select count(*) from baselines")
-    assert baselines == 5 * 2  # actions and FQE per policy
+    assert baselines == 5 * 3  # actions, action MSE and FQE per policy
+    steps = read_steps(resolve_in_store(store, dataset["path"]))
+    first = zoo[0]
+    policy_actions = read_matrix(resolve_in_store(store, acted[first["name"]]["path"]), "action")
+    taken = ~steps["is_last"]
+    for demonstrations, rows in ((None, taken), ([1], taken & (steps["episode"] == 1))):
+        aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches, demonstrations)
+        stored = catalog.baseline_vectors(dataset["key"], [policies[0]["policy_id"]])["action_mse"]
+        by_hand = np.mean((policy_actions[rows] - steps["action"][rows]) ** 2)
+        assert stored[policies[0]["policy_id"]] == [pytest.approx(by_hand, rel=1e-5)]
+    with pytest.raises(ValueError, match=r"evaluation.demonstrations .*\[99\] are not in the dataset"):
+        aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches, [99])
+    aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches)
     recorded = record_outcomes.fn(store, [
         {"policy_id": policies[0]["policy_id"], "task": "drawer-open-v3",
          "measurement": {"mean_return": 1.0, "stderr": 0.1}, "error": None},
@@ -134,6 +148,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
     names = [row["representation"] for row in result["rows"]]
     assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
+    assert {"action MSE (no fit)", "action MSE (fit)"} <= set(names)
     assert [r["name"] for r in result["ranking"]] == [policies[-1]["name"]]
     ranked = result["ranking"][0]
     assert ranked["gp_low"] <= ranked["gp_mean"] <= ranked["gp_high"]
@@ -141,7 +156,9 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     gp_row = f"GP on {result['ranked_with']}"
     assert gp_row in names
     (metrics,), = catalog.query("select count(*) from metrics where run_id = 'run-1'")
-    assert metrics == 3 * len(names) + 1  # and the GP's coverage
+    assert metrics == len(METRICS) * len(names) + 1  # and the GP's coverage
+    (mmrv_rows,), = catalog.query("select count(*) from metrics where run_id = 'run-1' and metric = 'mmrv'")
+    assert mmrv_rows == len(names)
     (coverage,), = catalog.query("select mean from metrics where run_id = 'run-1' and metric = 'coverage'")
     assert coverage == result["calibration"]["coverage"] and 0 <= coverage <= 1
     assert catalog.query("select policy_id from intervals where run_id = 'run-1'") == [(ranked["policy_id"],)]
@@ -153,7 +170,10 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     assert {"report.md", "report.html", "scatter.png", "metrics.png"} <= {p.name for p in directory.iterdir()}
     assert "π2vec BEST-φ" in (directory / "report.md").read_text()
     scales = {row["representation"]: row["scale"] for row in result["rows"]}
-    assert scales["FQE (OPE)"] == "estimate" and scales["Actions"] == scales["π2vec BEST-φ"] == "return"
+    assert scales["FQE (OPE)"] == scales["action MSE (no fit)"] == "estimate"
+    assert scales["Actions"] == scales["π2vec BEST-φ"] == scales["action MSE (fit)"] == "return"
+    assert "Action MSE: against the logged actions of every episode (none marked" in (directory / "report.md").read_text()
+    assert "Pearson r ↑ | MMRV ↓" in (directory / "report.md").read_text()
     assert "plot each estimate on its own scale" in (directory / "report.md").read_text()
     json.dumps(result)  # task results stay small and serialisable
 
