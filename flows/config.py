@@ -7,7 +7,7 @@
     [ground_truth] episodes, seed, max_episode_steps
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
-    [successor]   preset ("fast" | "paper") and SFConfig overrides
+    [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
     [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, fqe, offline,
                   demonstrations
     [selection]   budget, rule, beta, prior, level, neighbours (intervals and `pi2vec next`)
@@ -274,9 +274,10 @@ def parse_config(values: dict) -> PipelineConfig:
         encoders.append(_build(EncoderConfig, entry, f"encoders[{i}]"))
     successor_values = dict(values.get("successor", {}))
     preset = successor_values.pop("preset", "fast")
-    if preset not in ("fast", "paper"):
-        raise ValueError(f"successor.preset={preset!r}: choose 'fast' or 'paper'")
-    base = SFConfig.fast() if preset == "fast" else SFConfig.paper()
+    presets = {"fast": SFConfig.fast, "paper": SFConfig.paper, "lstd": SFConfig.lstd}
+    if preset not in presets:
+        raise ValueError(f"successor.preset={preset!r}: choose one of {sorted(presets)}")
+    base = presets[preset]()
     overrides = _build(SFConfig, {**base.to_dict(), **successor_values}, "successor")
     checkpoints = values.get("checkpoints", [])
     if not isinstance(checkpoints, list) or not all(isinstance(c, str) for c in checkpoints):

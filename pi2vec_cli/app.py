@@ -358,7 +358,8 @@ def rank(store: Path = StoreOption, setting: str = SettingOption):
 
 
 BudgetOption = typer.Option(None, "--budget", "-k", min=1, help="evaluations to recommend (default: [selection] budget)")
-RuleOption = typer.Option(None, "--rule", help="acquisition rule: ucb or ei (default: [selection] rule)")
+RuleOption = typer.Option(None, "--rule", help="ranking (the ranking's order, then UCB), ucb or ei "
+                          "(default: [selection] rule)")
 PriorOption = typer.Option(None, "--prior", help="GP prior mean: none or fqe (default: [selection] prior)")
 
 

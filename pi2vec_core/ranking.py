@@ -19,6 +19,11 @@ from pi2vec_core.study import StudyConfig, rank_new_policies
 from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_policies, ope_prior_mean, posterior, range_warning
 
 PRIORS = ("none", "fqe")
+# "ranking": the unmeasured policies in the order `pi2vec rank` gives them (re-ranked after every
+# measurement), then the acquisition rule for any further episodes; "ucb" / "ei": the acquisition
+# rule over every policy. The default: UCB with flat, unidentified GP means re-measured a measured
+# policy and never reached the best of 15 (docs/RESULTS.md, "Which policy to evaluate next").
+NEXT_RULES = ("ranking", *RULES)
 
 
 @dataclass(frozen=True)
@@ -27,7 +32,7 @@ class SelectionConfig:
 
     Attributes:
       budget: evaluations ``pi2vec next`` and the scheduled run recommend.
-      rule: acquisition rule ("ucb" or "ei").
+      rule: "ranking" (the ranking's order, then UCB), "ucb" or "ei" (NEXT_RULES).
       beta: UCB's width multiplier; unset = GP-UCB's schedule √(2 log(P t² π² / 6δ)), δ = 0.1,
         t = episodes recorded + 1 (a fixed 2 stopped exploring too early in the simulations).
       prior: GP prior mean: "none" or "fqe" (the FQE estimate, fitted to measured returns).
@@ -36,7 +41,7 @@ class SelectionConfig:
     """
 
     budget: int = 3
-    rule: str = "ucb"
+    rule: str = "ranking"
     beta: float | None = None
     prior: str = "none"
     level: float = 0.9
@@ -45,8 +50,8 @@ class SelectionConfig:
     def __post_init__(self) -> None:
         if self.budget < 1:
             raise ValueError(f"selection.budget={self.budget}: recommend at least 1 evaluation")
-        if self.rule not in RULES:
-            raise ValueError(f"selection.rule={self.rule!r}: choose one of {list(RULES)}")
+        if self.rule not in NEXT_RULES:
+            raise ValueError(f"selection.rule={self.rule!r}: choose one of {list(NEXT_RULES)}")
         if self.prior not in PRIORS:
             raise ValueError(f"selection.prior={self.prior!r}: choose one of {list(PRIORS)}")
         if not 0 < self.level < 1:
@@ -134,24 +139,40 @@ def next_evaluations(
     selection: SelectionConfig = SelectionConfig(),
     ope: np.ndarray | None = None,
     seed: int = 0,
+    ranked: list[int] | None = None,
 ) -> list[Recommendation]:
-    """The ``selection.budget`` evaluations to run next, over every policy (measured ones may
-    be worth another episode), by the acquisition rule on the GP over ``features``; one entry
-    per policy, in the order they were picked.
+    """The ``selection.budget`` evaluations to run next; one entry per policy, in the order they
+    were picked.
+
+    With ``selection.rule = "ranking"`` and ``ranked`` given, the unmeasured policies come first, in
+    the ranking's order; any further episodes (and every pick without a ranking) go by UCB on the GP
+    over ``features``, over every policy (measured ones may be worth another episode).
 
     Args:
       features: [P, D] the ranking's representation of every policy.
       counts, means: [P] episodes and mean return so far (counts 0 = unmeasured).
       ope: [P] OPE estimate, required when ``selection.prior`` is "fqe".
+      ranked: indices of the unmeasured policies, best predicted first (``rank_with_intervals``).
     """
     if selection.prior == "fqe" and ope is None:
         raise ValueError("selection.prior = 'fqe' needs FQE estimates: set evaluation.fqe = true and rerun")
     evidence = Evidence(np.asarray(counts), np.asarray(means, dtype=float), episode_variance)
     prior = ope_prior_mean(ope, evidence) if selection.prior == "fqe" else None
     config = GPConfig(level=selection.level, seed=seed)
-    picks, post = recommend_batch(features, evidence, selection.budget, prior, config, selection.rule, selection.beta)
+    rule = "ucb" if selection.rule == "ranking" else selection.rule
+    first = list(ranked or [])[:selection.budget] if selection.rule == "ranking" else []
+    if first:
+        post = posterior(features, evidence, prior, config)
+        picks = first
+        if selection.budget > len(first):  # more episodes than unmeasured policies: the rest by UCB
+            hallucinated = Evidence(evidence.counts + np.bincount(first, minlength=len(features)),
+                                    np.where(evidence.counts > 0, evidence.means, post.mean), episode_variance)
+            picks += recommend_batch(features, hallucinated, selection.budget - len(first), prior, config, rule,
+                                     selection.beta, post.kernel)[0]
+    else:
+        picks, post = recommend_batch(features, evidence, selection.budget, prior, config, rule, selection.beta)
     beta = selection.beta if selection.beta is not None else ucb_beta(len(features), int(np.sum(counts)) + 1)
-    scores = acquisition(post, selection.rule, beta)
+    scores = acquisition(post, rule, beta)
     batch = dict.fromkeys(picks, 0)  # first-pick order; a policy picked twice gets two episodes
     for i in picks:
         batch[i] += 1

@@ -32,6 +32,8 @@ ACTIONS = "Actions"
 # error ranks higher, nothing fitted) and, as log error, a 1-d representation regressed like the others.
 ACTION_MSE = "action MSE (no fit)"
 ACTION_MSE_FIT = "action MSE (fit)"
+FQE_FIT = "FQE (fit)"  # the FQE estimate as a 1-d representation, regressed to returns like the others
+TUNED_BASELINES = (ACTIONS, ACTION_MSE_FIT, FQE_FIT)
 JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into one representation
 
 # The product's answer: which representations the ranking chooses among by inner CV.
@@ -40,6 +42,7 @@ ANSWERS = {
     "best-phi-or-actions": "every Ψ and Actions",
     "best-joined": "every Ψ ⊕ Actions",
     "best-of-all": "every Ψ, Actions and every Ψ ⊕ Actions",
+    "best-with-baselines": "every Ψ ⊕ Actions, Actions, action MSE and FQE (fitted)",
 }
 # What predicts the returns from the chosen representation: the paper's ridge, or the posterior
 # mean of the GP that already gives the intervals (nonlinear, on standardised features).
@@ -49,6 +52,9 @@ PREDICTORS = ("ridge", "gp")
 # paper's BEST-φ is PAPER_ANSWER.
 DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-joined", "gp"
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
+# Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
+# that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
+TUNED_ALPHAS = (0.1, 1.0, 10.0, 100.0)
 
 
 @dataclass(frozen=True, order=True)
@@ -127,12 +133,13 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     fitted, new = dict(fitted), dict(new)
     has_actions = ACTIONS in fitted
     joins: tuple[str, ...] = ()
-    if answer in ("best-joined", "best-of-all") and has_actions and psi_names:
+    if answer in ("best-joined", "best-of-all", "best-with-baselines") and has_actions and psi_names:
         fitted, new = with_joined(fitted, new, psi_names, ACTIONS)
         joins = tuple(name + JOINED for name in psi_names)
     actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all") else ()
+    baselines = tuple(name for name in TUNED_BASELINES if name in fitted)
     pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
-            "best-of-all": psi_names + actions + joins}[answer]
+            "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines}[answer]
     return fitted, new, pool or (ACTIONS,)
 
 
@@ -163,7 +170,8 @@ def run_study(
     """
     regression = RegressionConfig(alpha=config.alpha)
     results = {
-        name: cross_validate(rep, values, config.folds, config.repeats, config.seed, regression)
+        name: (tuned_cross_validate(rep, values, config) if name in TUNED_BASELINES else
+               cross_validate(rep, values, config.folds, config.repeats, config.seed, regression))
         for name, rep in fitted.items()
     }
     if len(best_phi_candidates) > 1:
@@ -181,6 +189,23 @@ def run_study(
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
+
+
+def tuned_variants(representation: np.ndarray) -> dict[str, np.ndarray]:
+    """The ridge settings a baseline's inner CV chooses among, as rescaled copies of its representation:
+    a ridge with α = 1 on X/√a is the ridge with α = a on X; "std" standardises each dimension first
+    (over the rows given: no returns are used)."""
+    std = representation.std(axis=0)
+    standardised = (representation - representation.mean(axis=0)) / np.where(std > 0, std, 1.0)
+    return {f"{scale} α={alpha:g}": matrix / np.sqrt(alpha)
+            for scale, matrix in (("raw", representation), ("std", standardised)) for alpha in TUNED_ALPHAS}
+
+
+def tuned_cross_validate(representation: np.ndarray, values: np.ndarray, config: StudyConfig) -> CVResult:
+    """A baseline fitted with the care the answer gets: per outer fold, its ridge's α and scaling are
+    chosen by inner CV on the training policies (``tuned_variants``, by NMAE), then fitted there."""
+    return best_phi_cross_validate(tuned_variants(representation), values, config.folds, config.repeats, config.seed,
+                                   RegressionConfig(alpha=1.0), criterion="nmae")
 
 
 def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig) -> CVResult:

@@ -26,10 +26,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from pi2vec_core.linear_successor import LinearSuccessorModel, fit_linear_successor_features
 from pi2vec_core.stopping import raise_if_stop_requested
 from pi2vec_core.validation import check_finite, check_rank
 
 HEADS = ("categorical", "mean")
+METHODS = ("td", "lstd")
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,10 @@ class SFConfig:
       seed: seeds initialisation and minibatch sampling.
       num_threads: torch intra-op threads while training (process-wide in torch).
       device: torch device string.
+      method: "td" (a network trained by TD steps: the paper's) or "lstd" (the closed-form linear
+        ψ of ``linear_successor``: mean head only; the network and step settings are unused).
+      lstd_features: random Fourier features of (input ⊕ action) for "lstd".
+      lstd_ridge: its ridge, relative to the mean diagonal of the features' Gram matrix.
     """
 
     head: Literal["categorical", "mean"] = "categorical"
@@ -70,10 +76,20 @@ class SFConfig:
     seed: int = 0
     num_threads: int = 1
     device: str = "cpu"
+    method: Literal["td", "lstd"] = "td"
+    lstd_features: int = 512
+    lstd_ridge: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
             raise ValueError(f"SFConfig.head={self.head!r}: choose one of {HEADS}")
+        if self.method not in METHODS:
+            raise ValueError(f"SFConfig.method={self.method!r}: choose one of {METHODS}")
+        if self.method == "lstd" and self.head != "mean":
+            raise ValueError("SFConfig.method='lstd' estimates the mean of ψ: set head = 'mean'")
+        if self.lstd_features < 1 or self.lstd_ridge <= 0:
+            raise ValueError(f"SFConfig.lstd_features={self.lstd_features} must be >= 1 and "
+                             f"lstd_ridge={self.lstd_ridge} > 0")
         if self.head == "categorical" and self.num_bins < 2:
             raise ValueError(f"SFConfig.num_bins={self.num_bins}: a histogram needs at least 2 bins")
         if not 0.0 <= self.gamma < 1.0:
@@ -96,6 +112,11 @@ class SFConfig:
         """CPU-friendly: mean head, larger step size, a 5,000-step budget with early stopping."""
         base = cls(head="mean", learning_rate=3e-4, max_steps=5_000, early_stopping_patience=3)
         return dataclasses.replace(base, **overrides)
+
+    @classmethod
+    def lstd(cls, **overrides) -> "SFConfig":
+        """Closed-form linear ψ (LSTD over random features): deterministic, no training steps."""
+        return dataclasses.replace(cls(head="mean", method="lstd"), **overrides)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -348,7 +369,7 @@ class TrainingResult:
       loss_history: mean TD loss of each evaluation window.
     """
 
-    model: SuccessorFeatureModel
+    model: "SuccessorFeatureModel | LinearSuccessorModel"
     steps: int
     stopped_early: bool
     loss_history: tuple[float, ...]
@@ -357,7 +378,8 @@ class TrainingResult:
 def train_successor_features(
     transitions: Transitions, next_policy_actions: np.ndarray, config: SFConfig
 ) -> TrainingResult:
-    """Fit ψ_π for K policies on one offline dataset by (distributional) FQE.
+    """Fit ψ_π for K policies on one offline dataset by (distributional) FQE, or in closed form
+    (``config.method = "lstd"``: ``linear_successor``).
 
     Loss (categorical): −Σ_n Σ_b Φ(c + γ z, p_target(s', π(s')))_{n,b} log p_θ(s, a)_{n,b};
     (mean): Σ_n (ψ_θ(s, a)_n − c_n − γ ψ_target(s', π(s'))_n)². Summed over policies.
@@ -381,6 +403,12 @@ def train_successor_features(
         )
     num_policies = next_policy_actions.shape[0]
     num_features = transitions.cumulants_t.shape[1]
+    if config.method == "lstd":
+        model = fit_linear_successor_features(
+            transitions.inputs_t, transitions.actions_t, transitions.cumulants_t, transitions.inputs_tp1,
+            transitions.continues_t.astype(np.float64) * config.gamma, next_policy_actions, config.lstd_features,
+            config.lstd_ridge, config.seed)
+        return TrainingResult(model=model, steps=0, stopped_early=False, loss_history=())
 
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
@@ -485,8 +513,10 @@ def network_inputs(phi: np.ndarray, proprio: np.ndarray | None = None) -> np.nda
     return np.concatenate([phi, proprio], axis=1).astype(np.float32)
 
 
-def model_checkpoint(model: SuccessorFeatureModel) -> dict:
+def model_checkpoint(model: "SuccessorFeatureModel | LinearSuccessorModel") -> dict:
     """A plain dict (config, sizes, tensors) that ``torch.save`` can write and ``load_model`` rebuild."""
+    if isinstance(model, LinearSuccessorModel):
+        return {k: v if isinstance(v, str) else torch.as_tensor(v) for k, v in model.checkpoint().items()}
     first = model.mlp.weights[0]
     return {
         "config": model.config.to_dict(),
@@ -500,6 +530,8 @@ def model_checkpoint(model: SuccessorFeatureModel) -> dict:
 
 def load_model(checkpoint: dict) -> SuccessorFeatureModel:
     """Rebuild a model saved with ``model_checkpoint``."""
+    if checkpoint.get("kind") == "lstd":
+        return LinearSuccessorModel.from_checkpoint({k: np.asarray(v) for k, v in checkpoint.items() if k != "kind"})
     missing = {"config", "num_policies", "input_dim", "action_dim", "num_features", "state_dict"} - set(checkpoint)
     if missing:
         raise ValueError(f"not a successor-feature checkpoint: missing {sorted(missing)}")

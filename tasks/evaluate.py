@@ -17,6 +17,7 @@ from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
 from pi2vec_core.study import (
     ACTION_MSE,
     ACTION_MSE_FIT,
+    FQE_FIT,
     PsiLabel,
     StudyConfig,
     answer_pool,
@@ -93,6 +94,9 @@ def evaluate(
             new[label.row] = matrix(psi[(label.encoder, label.variant)], unmeasured)
     if "fqe" in baselines:
         unfitted[FQE] = matrix(baselines["fqe"], measured)[:, 0]
+        fitted[FQE_FIT] = matrix(baselines["fqe"], measured)
+        if unmeasured:
+            new[FQE_FIT] = matrix(baselines["fqe"], unmeasured)
     if evaluation.get("offline", True) and labels:
         steps = read_steps(resolve_in_store(store, dataset["path"]))
         t = transition_rows(steps["is_last"])

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pi2vec_core.ranking import RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
-from pi2vec_core.study import ACTIONS, PsiLabel, StudyConfig, answer_pool, ranking_representation
+from pi2vec_core.baselines import action_error_representation
+from pi2vec_core.study import ACTION_MSE_FIT, ACTIONS, FQE_FIT, PsiLabel, StudyConfig, answer_pool, ranking_representation
 from pi2vec_core.uncertainty import pooled_episode_variance
 from storage.catalog import Catalog
 
@@ -84,6 +85,11 @@ def load_state(catalog: Catalog, run_id: str) -> SettingState:
     representations = {}
     if all(i in baselines.get("actions", {}) for i in ids):
         representations[ACTIONS] = np.array([baselines["actions"][i] for i in ids], dtype=float)
+    if ids and all(i in baselines.get("action_mse", {}) for i in ids):
+        representations[ACTION_MSE_FIT] = action_error_representation(np.array([baselines["action_mse"][i][0]
+                                                                                for i in ids]))
+    if ids and all(i in baselines.get("fqe", {}) for i in ids):
+        representations[FQE_FIT] = np.array([baselines["fqe"][i] for i in ids], dtype=float)
     labels = [PsiLabel.parse(key) for key in inputs["labels"]]
     for label in labels:
         vectors = psi.get((label.encoder, label.variant), {})
@@ -127,13 +133,18 @@ def current_ranking(state: SettingState) -> list[dict]:
 
 
 def current_recommendation(state: SettingState, selection: SelectionConfig | None = None) -> list[dict]:
-    """The next evaluations (policy name, GP mean and std, score), on the ranking's representation."""
+    """The next evaluations (policy name, GP mean and std, score), on the ranking's representation; with
+    the "ranking" rule, the unmeasured policies in the order ``current_ranking`` gives them first."""
     selection = selection or state.selection
     measured = state.measured
     name = (ranking_representation(state.means[measured], state.rows(measured), state.candidates, state.study)
             if measured.sum() >= 2 else state.candidates[0])
+    ranked = None
+    if selection.rule == "ranking" and measured.sum() >= 2:  # else nothing is ranked yet: UCB alone
+        row = {p["policy_id"]: i for i, p in enumerate(state.policies)}
+        ranked = [row[entry["policy_id"]] for entry in current_ranking(state)]
     picks = next_evaluations(state.representations[name], state.counts, state.means, state.episode_variance,
-                             selection, state.fqe, state.study.seed)
+                             selection, state.fqe, state.study.seed, ranked)
     return [{"position": k, "policy_id": state.policies[r.index]["policy_id"], "name": state.policies[r.index]["name"],
              "episodes": r.episodes, "measured_episodes": int(state.counts[r.index]), "gp_mean": r.gp_mean, "gp_std": r.gp_std,
              "score": r.score, "rule": selection.rule, "representation": name}

@@ -1,5 +1,7 @@
 """Acquisition rules, batches that spread out, and the simulated selection loop."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -103,3 +105,43 @@ def test_next_evaluations_list_each_policy_once_with_its_episodes():
         next_evaluations(features, counts, means, 0.09, SelectionConfig(prior="fqe"))
     with pytest.raises(ValueError, match="selection.budget"):
         SelectionConfig(budget=0)
+
+
+def _flat_setting(rule: str, budget: int):
+    """10 policies, 4 measured with returns the GP cannot tell apart: the case where UCB used to
+    re-measure a measured policy first."""
+    from pi2vec_core.ranking import SelectionConfig
+    from pi2vec_core.study import ACTIONS, StudyConfig
+    from tasks.ranking import SettingState
+
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(10, 6))
+    counts = np.array([1, 1, 1, 1, 0, 0, 0, 0, 0, 0])
+    means = np.where(counts > 0, [2390.0, 2370.0, 2380.0, 2385.0, 0, 0, 0, 0, 0, 0], 0.0)
+    return SettingState("run", "task", [{"policy_id": f"p{i}", "name": f"p{i}"} for i in range(10)], counts, means,
+                        None, {ACTIONS: features}, (ACTIONS,), None, StudyConfig(folds=2),
+                        SelectionConfig(budget=budget, rule=rule))
+
+
+def test_next_follows_the_ranking_first_and_spends_extra_episodes_by_ucb():
+    from tasks.ranking import current_ranking, current_recommendation
+
+    state = _flat_setting("ranking", budget=3)
+    ranked = [r["policy_id"] for r in current_ranking(state)]
+    picks = current_recommendation(state)
+    assert [p["policy_id"] for p in picks] == ranked[:3]  # `next` never contradicts `rank`
+    assert all(p["measured_episodes"] == 0 and p["rule"] == "ranking" for p in picks)
+    spill = current_recommendation(state, dataclasses.replace(state.selection, budget=8))
+    assert [p["policy_id"] for p in spill][:6] == ranked  # every unmeasured policy first, in rank order
+    assert sum(p["episodes"] for p in spill) == 8  # and the 2 episodes left go by UCB
+
+
+def test_next_with_fewer_than_two_measured_falls_back_to_ucb():
+    from tasks.ranking import current_recommendation
+
+    state = _flat_setting("ranking", budget=2)
+    one = dataclasses.replace(state, counts=np.array([1] + [0] * 9))  # nothing can be ranked yet
+    picks = current_recommendation(one)
+    by_ucb = current_recommendation(one, dataclasses.replace(one.selection, rule="ucb"))
+    assert [p["policy_id"] for p in picks] == [p["policy_id"] for p in by_ucb]
+    assert sum(p["episodes"] for p in picks) == 2

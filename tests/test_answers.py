@@ -49,10 +49,11 @@ def test_with_joined_scales_over_measured_and_new_rows_together_then_splits_them
     ("best-phi-or-actions", ("π2vec a", "π2vec b", ACTIONS)),
     ("best-joined", ("π2vec a" + JOINED, "π2vec b" + JOINED)),
     ("best-of-all", ("π2vec a", "π2vec b", ACTIONS, "π2vec a" + JOINED, "π2vec b" + JOINED)),
+    ("best-with-baselines", ("π2vec a" + JOINED, "π2vec b" + JOINED, ACTIONS, "FQE (fit)")),
 ])
 def test_answer_pool_lists_what_each_rule_chooses_among(answer, pool):
     rng = np.random.default_rng(2)
-    fitted = {n: rng.normal(size=(6, 2)) for n in ("π2vec a", "π2vec b", ACTIONS)}
+    fitted = {n: rng.normal(size=(6, 2)) for n in ("π2vec a", "π2vec b", ACTIONS, "FQE (fit)")}
     new = {n: rng.normal(size=(2, 2)) for n in fitted}
     out_fitted, out_new, candidates = answer_pool(fitted, new, ("π2vec a", "π2vec b"), answer)
     assert candidates == pool
@@ -144,3 +145,17 @@ def test_a_psi_label_is_a_record_with_its_table_rows():
     assert PsiLabel("clip", "phi").row == "π2vec clip"
     with pytest.raises(ValueError, match="'<encoder>/<variant>'"):
         PsiLabel.parse("random")
+
+
+def test_a_baseline_row_gets_its_ridge_chosen_by_inner_cv():
+    from pi2vec_core.study import ACTIONS, StudyConfig, run_study, tuned_variants
+
+    rng = np.random.default_rng(3)
+    actions = rng.normal(size=(18, 5)) * 1e-3  # tiny scale: a ridge with α = 1 shrinks it to the mean
+    values = actions @ np.array([3.0, -2.0, 1.0, 0.0, 0.0]) * 1e3 + rng.normal(scale=0.05, size=18)
+    config = StudyConfig(folds=3, repeats=3, predictor="ridge")
+    plain = run_study(values, {"plain": actions}, (), {}, config)["plain"]
+    tuned = run_study(values, {ACTIONS: actions}, (), {}, config)[ACTIONS]
+    assert tuned.summary["nmae"].mean < 0.5 * plain.summary["nmae"].mean
+    assert tuned.chosen and all(name in tuned_variants(actions) for name in tuned.chosen)
+    assert set(tuned.chosen) != {"raw α=1"}

@@ -160,3 +160,48 @@ def test_psi_stops_at_a_terminal_row_and_bootstraps_through_a_truncated_one(term
     other = direct / (1 - gamma**2) if terminal else direct
     with pytest.raises(AssertionError):
         assert_close(psi, other, 1 / (1 - gamma))
+
+
+LSTD = SFConfig.lstd(gamma=0.9, lstd_features=64, lstd_ridge=1e-6)
+LSTD_ERROR = 1e-3  # of the scale: the closed form, up to the ridge and float rounding
+
+
+def test_lstd_psi_is_the_closed_form_for_k_policies(mdp):
+    result = train_successor_features(transitions(mdp, mdp.phi[mdp.s_next]), mdp.next_actions(), LSTD)
+    predicted = result.model.predict(mdp.eye_s, mdp.actions_on_states())
+    assert predicted.shape == (3, mdp.S, 3) and result.steps == 0
+    assert np.abs(predicted - mdp.true_psi()).max() <= LSTD_ERROR * mdp.scale
+    with pytest.raises(AssertionError):  # another policy's answer is far off
+        assert_close(predicted, mdp.true_psi()[[1, 2, 0]], mdp.scale)
+
+
+def test_lstd_fqe_is_the_true_value_function_and_terminal_steps_do_not_bootstrap(mdp):
+    result = train_fqe(mdp.eye_s[mdp.s], mdp.eye_a[mdp.a], mdp.rewards[mdp.s_next], mdp.eye_s[mdp.s_next],
+                       np.ones(len(mdp.s), np.float32), mdp.next_actions(), LSTD)
+    q = result.model.predict(mdp.eye_s, mdp.actions_on_states())[..., 0]
+    assert np.abs(q - mdp.true_values()).max() <= LSTD_ERROR * float(mdp.rewards.max() / (1 - mdp.gamma))
+    data = transitions(mdp, mdp.phi[mdp.s_next])
+    terminal = Transitions(data.inputs_t, data.actions_t, data.cumulants_t, data.inputs_tp1, np.zeros(len(mdp.s), np.float32))
+    predicted = train_successor_features(terminal, mdp.next_actions()[0], LSTD).model.predict(
+        mdp.eye_s, mdp.actions_on_states()[0])
+    expected = mdp.empirical[np.arange(mdp.S), mdp.policies[0]] @ mdp.phi
+    np.testing.assert_allclose(predicted, expected, atol=1e-4)
+
+
+def test_lstd_checkpoint_round_trips_through_a_weights_only_load(mdp, tmp_path):
+    import torch
+
+    model = train_successor_features(transitions(mdp, mdp.phi[mdp.s_next]), mdp.next_actions(), LSTD).model
+    torch.save(model_checkpoint(model), tmp_path / "psi.pt")
+    restored = load_model(torch.load(tmp_path / "psi.pt", weights_only=True))
+    actions = mdp.actions_on_states()
+    np.testing.assert_allclose(restored.predict(mdp.eye_s, actions), model.predict(mdp.eye_s, actions), rtol=1e-6)
+
+
+def test_lstd_settings_are_checked():
+    with pytest.raises(ValueError, match="method='lstd' estimates the mean"):
+        SFConfig(method="lstd")
+    with pytest.raises(ValueError, match="method='mc'"):
+        SFConfig(method="mc")
+    with pytest.raises(ValueError, match="lstd_ridge=0"):
+        SFConfig.lstd(lstd_ridge=0)
