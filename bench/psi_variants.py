@@ -36,11 +36,14 @@ MLP = dict(hidden_sizes=(128, 128), max_steps=1500, eval_every=250, early_stoppi
 VARIANTS = {
     "MLP, the quickstart's (≤ 1,500 steps)": [SFConfig.fast(**MLP)],
     "MLP, doubled budget (≤ 3,000 steps)": [SFConfig.fast(**{**MLP, "max_steps": 3000, "early_stopping_patience": 4})],
-    "LSTD, 256 features": [SFConfig.lstd(lstd_features=256)],
-    "LSTD, 512 features (preset)": [SFConfig.lstd()],
-    "LSTD, 1,024 features": [SFConfig.lstd(lstd_features=1024)],
+    "LSTD, 256 features": [SFConfig.lstd(lstd_features=256, lstd_ridge=1e-3)],
+    "LSTD, 512 features": [SFConfig.lstd(lstd_ridge=1e-3)],
+    "LSTD, 1,024 features": [SFConfig.lstd(lstd_features=1024, lstd_ridge=1e-3)],
     "LSTD, 512 features, ridge 1e-2": [SFConfig.lstd(lstd_ridge=1e-2)],
-    "LSTD, 512 features, 5 seeds averaged": [SFConfig.lstd(seed=s) for s in range(5)],
+    "LSTD, 512 features, 5 seeds averaged": [SFConfig.lstd(seed=s, lstd_ridge=1e-3) for s in range(5)],
+    # second round (docs/RESULTS.md): added after the first round's decide figures, before any report figure
+    "LSTD, 512 features, ridge 1e-1": [SFConfig.lstd(lstd_ridge=1e-1)],
+    "LSTD, 512 features, ridge 1 (the lstd preset)": [SFConfig.lstd(lstd_ridge=1.0)],
 }
 
 

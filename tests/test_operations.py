@@ -109,11 +109,42 @@ def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
         stop(serving)
 
 
-def test_dask_local_cluster_gives_the_same_psi_as_threads(server, tmp_path):
+def dask_cluster(env: dict, workers: int, log_directory: Path):
+    """A Dask scheduler and ``workers`` workers as separate processes (`dask scheduler`, `dask worker`), as a
+    team runs them; yields the scheduler's address and stops every process after."""
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = str(Path(sys.executable).with_name("dask"))
+    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                  cwd=ROOT, env=env, stdout=open(log_directory / "scheduler.log", "w"),
+                                  stderr=subprocess.STDOUT)]
+    processes += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--name", f"w{i}"],
+                                   cwd=ROOT, env=env, stdout=open(log_directory / f"worker{i}.log", "w"),
+                                   stderr=subprocess.STDOUT) for i in range(workers)]
+    return address, processes
+
+
+def test_a_dask_cluster_of_separate_processes_gives_the_same_psi_as_threads(server, tmp_path):
+    from distributed import Client
+
+    url, env = server
     threads = pipeline(config_path=str(TINY), store=str(tmp_path / "threads"), reports_root=str(tmp_path / "r1"))
-    dask = pipeline(config_path=str(TINY), store=str(tmp_path / "dask"), reports_root=str(tmp_path / "r2"),
-                    dask_workers=2)
+    address, processes = dask_cluster(env, 2, tmp_path)
+    try:
+        with Client(address, timeout=120) as client:
+            client.wait_for_workers(2, timeout=120)
+            assert len(client.scheduler_info()["workers"]) == 2
+        dask = pipeline(config_path=str(TINY), store=str(tmp_path / "dask"), reports_root=str(tmp_path / "r2"),
+                        dask_address=address)
+    finally:
+        for process in processes[::-1]:
+            process.terminate()
+        for process in processes:
+            process.wait(timeout=60)
     assert dask["task_states"]["train-psi"] == {"Completed": 20}
+    logs = [(tmp_path / f"worker{i}.log").read_text() for i in range(2)]
+    assert all("Starting Worker" in log for log in logs)
+    assert all("Task run 'train-psi" in log for log in logs)  # both workers trained ψ
 
     def vectors(store):
         rows = Catalog(store).query("select policy_id, encoder, variant, vector from psi order by all")

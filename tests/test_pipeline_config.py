@@ -30,6 +30,9 @@ def test_shipped_configs_parse():
         ({"encoders": [{"name": "dino"}]}, "unknown encoder 'dino'"),
         ({"encoders": [{"model": "resnet18"}]}, r"encoders\[0\] needs a name"),
         ({"successor": {"preset": "slow"}}, "successor.preset='slow'"),
+        ({"evaluation": {"demonstrations": [0, -1]}}, r"evaluation.demonstrations=\[0, -1\]: episode ids are >= 0"),
+        ({"evaluation": {"demonstrations": "0-5"}}, "evaluation.demonstrations must be a list"),
+        ({"selection": {"rule": "greedy"}}, r"selection.rule='greedy': choose one of \['ranking', 'ucb', 'ei'\]"),
         ({"successor": {"learning_rate": -1.0}}, "learning_rate"),
         ({"features": {"variants": ["sum"]}}, "features.variants"),
         ({"zoo": {"bc_runs": [{"episodes": 1}]}}, r"zoo\.bc_runs\[0\]"),
@@ -65,6 +68,17 @@ def test_each_d_can_gets_its_own_catalog_rows():
     assert first.canonical["first_state_only"] is True
     keys = {c.catalog_key("abc") for c in (uniform, first, other_seed)}
     assert len(keys) == 3 and all(k.startswith("abc-") for k in keys)
+
+
+def test_the_lstd_preset_and_the_demonstrations_mark_reach_the_pipeline():
+    config = parse_config({"successor": {"preset": "lstd", "lstd_features": 128},
+                           "evaluation": {"demonstrations": [3, 1]}})
+    assert (config.successor.method, config.successor.head, config.successor.lstd_features) == ("lstd", "mean", 128)
+    assert config.evaluation.demonstration_episodes({"demonstrations": [7]}) == ([1, 3], "evaluation.demonstrations")
+    plain = parse_config({})
+    assert plain.selection.rule == "ranking" and plain.successor.method == "td"
+    assert plain.evaluation.demonstration_episodes({"demonstrations": [7]}) == ([7], "marked at import")
+    assert plain.evaluation.demonstration_episodes({}) == (None, "none marked: every episode")
 
 
 def test_pca_components_zero_keeps_phi_unreduced():
