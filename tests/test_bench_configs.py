@@ -39,4 +39,5 @@ def test_paper_best_phi_is_the_lowest_regret_encoder_and_the_average_spans_setti
     assert oracle_best_phi(a) == a["π2vec random"]
     b = {**a, "π2vec state": {"nmae": 0.5, "spearman": 0.7, "regret_at_1": 0.6}}
     table = average_table([a, b])
-    assert "| π2vec state | 0.400 ± 0.196 | 0.600 ± 0.196 | 0.500 ± 0.196 | 2 |" in table
+    # settings from before Pearson r and MMRV existed: their cells are n/a, the others still averaged
+    assert "| π2vec state | 0.400 ± 0.196 | 0.600 ± 0.196 | 0.500 ± 0.196 | n/a | n/a | 2 |" in table
