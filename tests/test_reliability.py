@@ -33,6 +33,9 @@ def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Pa
         [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(config), "--store", str(store),
          "--reports", str(workdir / f"reports-{store.name}")],
         cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+        # as a terminal starts it: an earlier test can leave SIGINT ignored in pytest, and an ignored
+        # signal is inherited across exec (pi2vec keeps an ignored SIGINT ignored, as it should)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     process.prefect_home = env["PREFECT_HOME"]
     return process
@@ -235,12 +238,7 @@ def test_ctrl_c_during_training_stops_the_run_and_marks_it_interrupted(tmp_path)
     time.sleep(2)  # inside the ψ steps
     os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole process group
     try:
-        try:
-            process.wait(120)  # a hang guard, not a timing: the steps left would take minutes per branch
-        except subprocess.TimeoutExpired:  # seen once in a loaded full suite: no reaction; a user presses again
-            print("the first Ctrl-C was not acted on; pressing it again\n" + log.read_text(errors="replace")[-1500:])
-            os.killpg(process.pid, signal.SIGINT)
-            process.wait(120)
+        process.wait(120)  # a hang guard, not a timing: the steps left would take minutes per branch
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
