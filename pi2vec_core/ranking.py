@@ -21,8 +21,8 @@ from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_polici
 PRIORS = ("none", "fqe")
 # "ranking": the unmeasured policies in the order `pi2vec rank` gives them (re-ranked after every
 # measurement), then the acquisition rule for any further episodes; "ucb" / "ei": the acquisition
-# rule over every policy. The default: UCB with flat, unidentified GP means re-measured a measured
-# policy and never reached the best of 15 (docs/RESULTS.md, "Which policy to evaluate next").
+# rule over every policy. "ranking" is the default because UCB alone, on flat and unidentified GP
+# means, re-measured a measured policy and never reached the best of 15 (docs/RESULTS.md).
 NEXT_RULES = ("ranking", *RULES)
 
 
