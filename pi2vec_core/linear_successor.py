@@ -95,11 +95,10 @@ class LinearSuccessorModel:
         per_policy = actions[None] if squeeze else actions
         if len(per_policy) != self.num_policies:
             raise ValueError(f"actions hold {len(per_policy)} policies, the model {self.num_policies}")
-        out = np.stack([
-            np.concatenate([self.features(inputs[i:i + batch_size], a[i:i + batch_size]) @ w
-                            for i in range(0, len(inputs), batch_size)]) if len(inputs) else
-            np.zeros((0, w.shape[1]))
-            for a, w in zip(per_policy, self.weights)]).astype(np.float32)
+        out = np.zeros((len(per_policy), len(inputs), self.weights.shape[2]), np.float32)
+        for k, (policy_actions, weights) in enumerate(zip(per_policy, self.weights)):
+            for i in range(0, len(inputs), batch_size):  # bounds the [batch, F] feature block in memory
+                out[k, i:i + batch_size] = self.features(inputs[i:i + batch_size], policy_actions[i:i + batch_size]) @ weights
         return out[0] if squeeze else out
 
     def checkpoint(self) -> dict:

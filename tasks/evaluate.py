@@ -93,8 +93,8 @@ def evaluate(
         if unmeasured:
             new[label.row] = matrix(psi[(label.encoder, label.variant)], unmeasured)
     if "fqe" in baselines:
-        unfitted[FQE] = matrix(baselines["fqe"], measured)[:, 0]
         fitted[FQE_FIT] = matrix(baselines["fqe"], measured)
+        unfitted[FQE] = fitted[FQE_FIT][:, 0]
         if unmeasured:
             new[FQE_FIT] = matrix(baselines["fqe"], unmeasured)
     if evaluation.get("offline", True) and labels:
