@@ -10,7 +10,7 @@
     [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
     [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, fqe, offline,
                   demonstrations
-    [selection]   budget, rule, beta, prior, level, neighbours (intervals and `pi2vec next`)
+    [selection]   budget, rule, beta, prior, level, neighbours, calibrate (intervals and `pi2vec next`)
 """
 
 from __future__ import annotations

@@ -51,8 +51,9 @@ def print_ranking(ranking: list[dict]) -> None:
     if not ranking:
         return
     level = ranking[0].get("level", 0.9)
-    typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first; GP mean and {level:.0%} interval; "
-               "nearest measured policies):")
+    ordered_by = "the GP mean" if ranking[0].get("predictor") == "gp" else "ridge regression"
+    typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first, by {ordered_by}; GP mean and {level:.0%} "
+               "interval; nearest measured policies):")
     for i, entry in enumerate(ranking, 1):
         line = f"  {i:2d}. {entry['name']:<36} {entry['predicted_return']:9.1f}   [{entry['representation']}]"
         if entry.get("gp_mean") is not None:

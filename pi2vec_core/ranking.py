@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pi2vec_core.active_selection import RULES, acquisition, recommend_batch, ucb_beta
-from pi2vec_core.study import StudyConfig, rank_new_policies
+from pi2vec_core.study import StudyConfig, gp_mean_ranks, rank_new_policies
 from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_policies, ope_prior_mean, posterior, range_warning
 
 PRIORS = ("none", "fqe")
@@ -38,6 +38,8 @@ class SelectionConfig:
       prior: GP prior mean: "none" or "fqe" (the FQE estimate, fitted to measured returns).
       level: central probability of the intervals.
       neighbours: nearest measured policies shown per prediction.
+      calibrate: rescale the GP's variance by the measured policies' leave-one-out residuals
+        (``GPConfig.calibrate``).
     """
 
     budget: int = 3
@@ -46,6 +48,7 @@ class SelectionConfig:
     prior: str = "none"
     level: float = 0.9
     neighbours: int = 3
+    calibrate: bool = False
 
     def __post_init__(self) -> None:
         if self.budget < 1:
@@ -66,7 +69,8 @@ class SelectionConfig:
 @dataclass(frozen=True)
 class RankedPolicy:
     """One unmeasured policy. ``index`` is its row in the new policies; ``neighbours`` holds
-    (row in the measured policies, distance) pairs, nearest first."""
+    (row in the measured policies, distance) pairs, nearest first; ``predictor`` is what made
+    ``predicted_return`` ("gp" or "ridge") and ``gp_noise_fraction`` the GP's share of noise."""
 
     index: int
     predicted_return: float
@@ -75,6 +79,8 @@ class RankedPolicy:
     gp_high: float
     warning: str | None
     neighbours: tuple[tuple[int, float], ...]
+    predictor: str = "ridge"
+    gp_noise_fraction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -109,15 +115,18 @@ def rank_with_intervals(
 
     Returns:
       (representation used, ranked policies), ordered by the ridge's prediction or, with
-      ``study.predictor = "gp"``, by the GP's mean.
+      ``study.predictor = "gp"``, by the GP's mean where it predicts the measured policies at
+      least as well as the ridge (``study.gp_mean_ranks``; else by the ridge).
     """
     chosen, predicted = rank_new_policies(values, fitted, new, candidates, study)
     features = np.concatenate([fitted[chosen], new[chosen]])
     num_new = len(new[chosen])
     evidence = Evidence(np.concatenate([counts, np.zeros(num_new, dtype=int)]),
                         np.concatenate([values, np.zeros(num_new)]), episode_variance)
-    post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed))
-    if study.predictor == "gp":
+    post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed,
+                                                        calibrate=selection.calibrate))
+    predictor = "gp" if study.predictor == "gp" and gp_mean_ranks(post, fitted[chosen], values, study.alpha) else "ridge"
+    if predictor == "gp":
         predicted = post.mean[len(values):]
     low, high = interval(post.mean, post.std, selection.level)
     order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
@@ -127,7 +136,8 @@ def rank_with_intervals(
         g = len(values) + q
         warning = range_warning(float(predicted[q]), values)
         ranked.append(RankedPolicy(int(q), float(predicted[q]), float(post.mean[g]), float(low[g]), float(high[g]),
-                                   warning, tuple((int(i), float(d)) for i, d in zip(order[q], distances[q]))))
+                                   warning, tuple((int(i), float(d)) for i, d in zip(order[q], distances[q])),
+                                   predictor, post.noise_fraction))
     return chosen, ranked
 
 
@@ -158,7 +168,7 @@ def next_evaluations(
         raise ValueError("selection.prior = 'fqe' needs FQE estimates: set evaluation.fqe = true and rerun")
     evidence = Evidence(np.asarray(counts), np.asarray(means, dtype=float), episode_variance)
     prior = ope_prior_mean(ope, evidence) if selection.prior == "fqe" else None
-    config = GPConfig(level=selection.level, seed=seed)
+    config = GPConfig(level=selection.level, seed=seed, calibrate=selection.calibrate)
     rule = "ucb" if selection.rule == "ranking" else selection.rule
     first = list(ranked or [])[:selection.budget] if selection.rule == "ranking" else []
     if first:

@@ -24,7 +24,7 @@ from pi2vec_core.evaluation import (
     score_predictions,
     select_representation,
 )
-from pi2vec_core.uncertainty import Evidence, GPConfig, posterior
+from pi2vec_core.uncertainty import MIN_POLICIES_TO_FIT, Evidence, GPConfig, Posterior, posterior
 
 BEST_PHI = "π2vec BEST-φ"
 ACTIONS = "Actions"
@@ -211,7 +211,8 @@ def tuned_cross_validate(representation: np.ndarray, values: np.ndarray, config:
 def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig) -> CVResult:
     """The answer with the GP predictor, on the study's folds: per outer fold the representation is
     chosen as the ranking chooses it (``ranking_representation`` on the training policies), then the
-    GP fitted on them predicts the held-out ones (one optimiser start: as the calibration check)."""
+    GP fitted on them predicts the held-out ones (one optimiser start: as the calibration check), or
+    the ridge does where the GP's noise explains most of the returns (as ``rank_with_intervals``)."""
     values = np.asarray(evidence.means, dtype=float)
     splits = cv_splits(len(values), config.folds, config.repeats, config.seed)
     chosen: list[str] = []
@@ -223,9 +224,32 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
         counts[test] = 0
         fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
                            GPConfig(restarts=0, seed=config.seed))
+        measured = np.flatnonzero(counts > 0)  # the posterior's leave-one-out order
+        if not gp_mean_ranks(fitted, pool[name][measured], values[measured], config.alpha):
+            return predict_returns(pool[name][train], values[train], pool[name][test], RegressionConfig(alpha=config.alpha))
         return fitted.mean[test]
 
     return dataclasses.replace(collect_folds(values, splits, config.folds, predict_fold), chosen=tuple(chosen))
+
+
+def gp_mean_ranks(post: Posterior, features: np.ndarray, values: np.ndarray, alpha: float) -> bool:
+    """Whether the GP's mean, not the ridge, predicts the returns: only while its signal explains most
+    of the measured returns (``Posterior.signal_dominates``) and its leave-one-out squared error on the
+    measured policies is not above the ridge's (the ridge refitted without each policy in turn).
+
+    A flat GP (a short length scale fitted to returns that carry no signal, or a noise term fitted to
+    a heavy tail) reverts to the mean away from the measured policies and would rank by noise.
+
+    Args:
+      post: the GP posterior fitted on the measured policies (``features``, ``values``, in order).
+      features: [M, D] the measured policies' representation; values: [M] their measured returns.
+    """
+    if not post.signal_dominates or post.loo_residuals is None or len(values) < MIN_POLICIES_TO_FIT:
+        return False  # fewer than 3 measured: the GP is not fitted, its mean not identified
+    regression = RegressionConfig(alpha=alpha)
+    ridge = np.array([values[i] - predict_returns(np.delete(features, i, 0), np.delete(values, i), features[i:i + 1],
+                                                  regression)[0] for i in range(len(values))])
+    return float(np.mean(post.loo_residuals**2)) <= float(np.mean(ridge**2))
 
 
 def rank_new_policies(

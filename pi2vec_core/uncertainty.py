@@ -14,6 +14,16 @@ already a dependency; GPyTorch would add torch-side code for no gain at this siz
 
 The ``independent`` kernel shares nothing between policies (c on the diagonal only): the
 "independent arms" baseline of AOPS, with the same priors and noise model.
+
+Two checks keep the GP honest. Its mean is fit to rank only while the kernel's signal explains
+most of the measured returns' variance (``GP_NOISE_LIMIT``): a fit that puts most of it in τ² and
+the measurement noise is nearly flat, and a heavy-tailed return pushes it there. Its
+leave-one-out residuals (closed form from the fitted kernel) let a caller compare it with another
+predictor on the same policies (``study.gp_mean_ranks``). With
+``GPConfig.calibrate`` the predictive variance is rescaled so that the measured policies' own
+leave-one-out residuals are standard (closed form from the fitted kernel), shrunk towards 1 by
+``CALIBRATION_PSEUDO_POLICIES``: marginal likelihood alone left 90% intervals covering 100% of
+held-out returns with one episode per policy and 83% with five.
 """
 
 from __future__ import annotations
@@ -23,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
+from scipy.linalg import cho_solve
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Kernel, Matern, WhiteKernel
@@ -41,12 +52,15 @@ class GPConfig:
       level: central probability of the reported intervals.
       restarts: extra random starts of the marginal-likelihood optimiser.
       seed: seed of those starts.
+      calibrate: rescale the predictive variance by the measured policies' leave-one-out
+        residuals (see the module's docstring).
     """
 
     kernel: str = "matern"
     level: float = 0.9
     restarts: int = 2
     seed: int = 0
+    calibrate: bool = False
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
@@ -86,12 +100,27 @@ class Posterior:
       std: [P] posterior standard deviation of the value (not of one episode).
       white_variance: τ², the fitted noise that Ψ does not explain (return units²).
       kernel: the fitted kernel (reuse it to condition on more data without refitting).
+      noise_fraction: share of the measured returns' modelled variance that is noise (τ² and the
+        measurement noise) rather than the kernel's signal; above ``GP_NOISE_LIMIT`` the mean is
+        not used to rank.
+      variance_scale: factor the leave-one-out calibration applied to the predictive variance
+        (1 when not calibrated).
+      loo_residuals: [M] measured mean minus its leave-one-out prediction, per measured policy in
+        ``Evidence.measured`` order (None when nothing was fitted).
     """
 
     mean: np.ndarray
     std: np.ndarray
     white_variance: float
     kernel: Kernel
+    noise_fraction: float = 0.0
+    variance_scale: float = 1.0
+    loo_residuals: np.ndarray | None = None
+
+    @property
+    def signal_dominates(self) -> bool:
+        """Whether the kernel's signal, not the noise, explains most of the measured returns."""
+        return self.noise_fraction <= GP_NOISE_LIMIT
 
     def measurement_std(self, counts: np.ndarray, episode_variance: float | None) -> np.ndarray:
         """Predictive std of a measured mean return over ``counts`` episodes: value + noise."""
@@ -121,6 +150,11 @@ def standardise(features: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 MIN_POLICIES_TO_FIT = 3  # below this the marginal likelihood cannot tell signal from noise
+# "Most of the variance": above this share of noise the GP mean is nearly flat and ranks by noise.
+GP_NOISE_LIMIT = 0.5
+# Weight of the prior belief "the fitted variance is right" against n leave-one-out residuals.
+CALIBRATION_PSEUDO_POLICIES = 4.0
+CALIBRATION_BOUNDS = (0.25, 4.0)  # the variance is never rescaled beyond these
 
 # Returns are scaled by the measured spread, so a prior variance c near 1 is natural; its lower
 # bound keeps a fit on a few near-equal returns from declaring every policy known (c → 0 stops
@@ -203,7 +237,25 @@ def posterior(
     z_mean, z_std = model.predict(x, return_std=True)
     white = _white_level(model.kernel_)
     latent = np.sqrt(np.maximum(z_std**2 - white, 0.0))
-    return Posterior(prior + offset + scale * z_mean, scale * latent, white * scale**2, model.kernel_)
+    signal = max(float(model.kernel_.diag(x[:1])[0]) - white, 0.0)
+    noise_share = (white + float(np.mean(noise)) / scale**2) / max(signal + white + float(np.mean(noise)) / scale**2,
+                                                                     1e-12)
+    residuals, z = leave_one_out(model)
+    factor = 1.0
+    if config.calibrate and len(measured) >= MIN_POLICIES_TO_FIT:
+        factor = (float(np.sum(z**2)) + CALIBRATION_PSEUDO_POLICIES) / (len(z) + CALIBRATION_PSEUDO_POLICIES)
+        factor = float(np.clip(factor, *CALIBRATION_BOUNDS))
+    return Posterior(prior + offset + scale * z_mean, scale * latent * np.sqrt(factor), white * scale**2 * factor,
+                     model.kernel_, float(noise_share), factor, scale * residuals)
+
+
+def leave_one_out(model: GaussianProcessRegressor) -> tuple[np.ndarray, np.ndarray]:
+    """The training points' leave-one-out residuals y_i − μ₋ᵢ = [K⁻¹y]_i / [K⁻¹]_ii and their
+    standardised form z_i = [K⁻¹y]_i / √[K⁻¹]_ii (Rasmussen & Williams §5.4.2; K with the noise), in
+    the units the model was fitted in, with its hyperparameters held fixed."""
+    inverse = cho_solve((model.L_, True), np.eye(len(model.L_)))
+    weights, diagonal = model.alpha_.ravel(), np.diag(inverse)
+    return weights / diagonal, weights / np.sqrt(diagonal)
 
 
 def interval(mean: np.ndarray, std: np.ndarray, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:

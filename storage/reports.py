@@ -65,9 +65,20 @@ def answer_line(evaluation: dict) -> str | None:
     answer = evaluation.get("answer")
     if not answer:
         return None
-    predictor = "the GP's posterior mean" if answer["predictor"] == "gp" else "ridge regression"
     return (f"Ranking ({answer['row']}): {evaluation['ranked_with']}, chosen by inner cross-validation among "
-            f"{', '.join(answer['pool'])}; predicted by {predictor}.")
+            f"{', '.join(answer['pool'])}; predicted by {predictor_phrase(answer['predictor'], evaluation['ranking'])}.")
+
+
+def predictor_phrase(configured: str, ranking: list[dict]) -> str:
+    """What predicted the ranking: the configured predictor, or the ridge the GP fell back to."""
+    used = ranking[0].get("predictor", configured) if ranking else configured
+    if used == "gp":
+        return "the GP's posterior mean"
+    if configured == "gp":
+        return ("ridge regression: the GP mean was not used, as on the measured policies it predicted no better "
+                "than the ridge left-one-out, or its noise term explains most of their variance "
+                f"({ranking[0]['gp_noise_fraction']:.0%} here)")
+    return "ridge regression"
 
 
 def markdown(run_id: str, evaluation: dict) -> str:

@@ -136,7 +136,8 @@ def evaluate(
         # 3 repeats from one optimiser start: ~9 GP fits, about a second (30 fits with restarts took 18 s)
         checked = calibration(fitted[chosen], Evidence(counts, values, episode_variance), config.folds,
                               min(config.repeats, CALIBRATION_REPEATS), config.seed,
-                              GPConfig(level=selection_config.level, restarts=0, seed=config.seed))
+                              GPConfig(level=selection_config.level, restarts=0, seed=config.seed,
+                                       calibrate=selection_config.calibrate))
         gp_name = f"GP on {chosen}"
         for metric in METRICS:
             s = checked.cv.summary[metric]

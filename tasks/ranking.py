@@ -111,7 +111,7 @@ def ranking_entries(chosen: str, ranked: list[RankedPolicy], measured: list[dict
     """Ranked policies as the rows the CLI, the report and DuckDB show."""
     return [{"name": new[r.index]["name"], "policy_id": new[r.index]["policy_id"], "predicted_return": r.predicted_return,
              "representation": chosen, "gp_mean": r.gp_mean, "gp_low": r.gp_low, "gp_high": r.gp_high, "level": level,
-             "warning": r.warning,
+             "warning": r.warning, "predictor": r.predictor, "gp_noise_fraction": r.gp_noise_fraction,
              "neighbours": [{"name": measured[i]["name"], "measured_return": float(values[i]), "distance": d}
                             for i, d in r.neighbours]}
             for r in ranked]

@@ -1,3 +1,5 @@
+import signal
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -98,3 +100,18 @@ def no_server_outlives(prefect_home: str | Path, timeout: float = 30.0) -> list[
     while (left := servers_of(prefect_home)) and time.monotonic() < deadline:
         time.sleep(0.5)
     return left
+
+
+@pytest.fixture(autouse=True)
+def signals_restored(request):
+    """Every test leaves SIGINT / SIGTERM as it found them; one that does not is named in a warning.
+
+    An ignored SIGINT survives exec, so a test that left it ignored once made a later test's
+    `pi2vec run` child deaf to Ctrl-C."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in before.items():
+        if signal.getsignal(sig) is not handler:
+            if handler is not None:  # None: set outside Python, cannot be put back from here
+                signal.signal(sig, handler)
+            warnings.warn(f"{request.node.nodeid} left {sig.name} changed; restored")

@@ -9,6 +9,8 @@ from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
 from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel, StudyConfig, answer_pool,
                                answer_row, join_blocks, rank_new_policies, run_study, with_joined)
+from pi2vec_core.uncertainty import Evidence
+from storage.reports import answer_line
 
 
 def test_join_blocks_gives_each_block_unit_total_variance_whatever_its_width_and_scale():
@@ -131,6 +133,30 @@ def test_gp_predictor_fits_a_nonlinear_return_the_ridge_cannot_and_ranks_by_its_
         StudyConfig(predictor="lasso")
     with pytest.raises(ValueError, match="evaluation.predictor='lasso'"):
         EvaluationConfig(predictor="lasso")
+
+
+def test_the_gp_answer_falls_back_to_the_ridge_where_its_noise_explains_most_of_the_returns():
+    # one episode per policy with a known episode variance 9× the signal's: the GP is nearly flat
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(18, 3))
+    values = x[:, 0] + 3.0 * rng.normal(size=18)
+    measured, new = np.arange(14), np.arange(14, 18)
+    fitted, fresh = {"π2vec a": x[measured]}, {"π2vec a": x[new]}
+    counts = np.ones(14, dtype=int)
+    gp_config = StudyConfig(folds=3, repeats=2, answer="best-phi", predictor="gp")
+    _, ranked = rank_with_intervals(values[measured], counts, 9.0, fitted, fresh, ("π2vec a",), gp_config)
+    _, by_ridge = rank_with_intervals(values[measured], counts, 9.0, fitted, fresh, ("π2vec a",),
+                                      StudyConfig(folds=3, repeats=2, **PAPER_ANSWER))
+    assert {r.predictor for r in ranked} == {"ridge"} and ranked[0].gp_noise_fraction > 0.5
+    assert [(r.index, r.predicted_return) for r in ranked] == [(r.index, r.predicted_return) for r in by_ridge]
+    assert [r.predicted_return for r in ranked] != [r.gp_mean for r in ranked]
+    # the cross-validated answer row falls back fold by fold: here in every fold, so it is the ridge's row
+    evidence = Evidence(counts, values[measured], 9.0)
+    results = run_study(values[measured], fitted, (), {}, gp_config, ("π2vec a",), evidence)
+    np.testing.assert_allclose(results[answer_row("best-phi", "gp")].predictions, results["π2vec a"].predictions)
+    line = answer_line({"answer": {"row": answer_row("best-phi", "gp"), "predictor": "gp", "pool": ["π2vec a"]},
+                        "ranked_with": "π2vec a", "ranking": [{"predictor": "ridge", "gp_noise_fraction": 0.8}]})
+    assert "predicted by ridge regression: the GP mean was not used" in line and "(80% here)" in line
 
 
 def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():

@@ -33,6 +33,7 @@ def test_shipped_configs_parse():
         ({"evaluation": {"demonstrations": [0, -1]}}, r"evaluation.demonstrations=\[0, -1\]: episode ids are >= 0"),
         ({"evaluation": {"demonstrations": "0-5"}}, "evaluation.demonstrations must be a list"),
         ({"selection": {"rule": "greedy"}}, r"selection.rule='greedy': choose one of \['ranking', 'ucb', 'ei'\]"),
+        ({"selection": {"calibrate": "yes"}}, "selection.calibrate must be bool"),
         ({"successor": {"learning_rate": -1.0}}, "learning_rate"),
         ({"features": {"variants": ["sum"]}}, "features.variants"),
         ({"zoo": {"bc_runs": [{"episodes": 1}]}}, r"zoo\.bc_runs\[0\]"),
@@ -76,7 +77,8 @@ def test_the_lstd_preset_and_the_demonstrations_mark_reach_the_pipeline():
     assert (config.successor.method, config.successor.head, config.successor.lstd_features) == ("lstd", "mean", 128)
     assert config.evaluation.demonstration_episodes({"demonstrations": [7]}) == ([1, 3], "evaluation.demonstrations")
     plain = parse_config({})
-    assert plain.selection.rule == "ranking" and plain.successor.method == "td"
+    assert plain.selection.rule == "ranking" and plain.successor.method == "td" and not plain.selection.calibrate
+    assert parse_config({"selection": {"calibrate": True}}).selection.calibrate
     assert plain.evaluation.demonstration_episodes({"demonstrations": [7]}) == ([7], "marked at import")
     assert plain.evaluation.demonstration_episodes({}) == (None, "none marked: every episode")
 

@@ -3,18 +3,23 @@
 import numpy as np
 import pytest
 from scipy import stats
-from sklearn.gaussian_process.kernels import ConstantKernel, Matern
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
 from pi2vec_core.uncertainty import (
+    CALIBRATION_BOUNDS,
+    CALIBRATION_PSEUDO_POLICIES,
     Evidence,
     GPConfig,
     calibration,
+    leave_one_out,
     interval,
     nearest_policies,
     ope_prior_mean,
     pooled_episode_variance,
     posterior,
     range_warning,
+    standardise,
 )
 
 
@@ -127,3 +132,56 @@ def test_bad_inputs_name_what_is_wrong():
         posterior(np.zeros((3, 2)), Evidence(np.array([1, 1]), np.array([1.0, 2.0])))
     with pytest.raises(ValueError, match="features holds 1 NaN"):
         posterior(np.array([[np.nan], [1.0]]), Evidence(np.array([1, 1]), np.array([1.0, 2.0])))
+
+
+def test_leave_one_out_residuals_equal_refitting_without_each_policy():
+    # fixed hyperparameters: the closed form must equal n refits, each predicting its held-out policy
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(size=(9, 2)), rng.normal(size=9)
+    noise = rng.uniform(0.05, 0.5, size=9)
+    kernel = ConstantKernel(1.3, "fixed") * Matern(0.8, "fixed", nu=2.5) + WhiteKernel(0.2, "fixed")
+    model = GaussianProcessRegressor(kernel, alpha=noise, optimizer=None).fit(x, y)
+    residuals, z = leave_one_out(model)
+    for i in range(9):
+        keep = np.arange(9) != i
+        refit = GaussianProcessRegressor(kernel, alpha=noise[keep], optimizer=None).fit(x[keep], y[keep])
+        mean, std = refit.predict(x[i:i + 1], return_std=True)  # std includes the white noise
+        assert residuals[i] == pytest.approx(y[i] - mean[0], rel=1e-6)
+        assert z[i] == pytest.approx((y[i] - mean[0]) / np.sqrt(std[0] ** 2 + noise[i]), rel=1e-6)
+
+
+def test_noise_fraction_is_the_noise_share_of_a_fixed_kernels_variance():
+    rng = np.random.default_rng(0)
+    features, means = rng.normal(size=(8, 2)), rng.normal(size=8)
+    kernel = ConstantKernel(2.0, "fixed") * Matern(1.0, "fixed", nu=2.5) + WhiteKernel(6.0, "fixed")
+    post = posterior(features, Evidence(np.ones(8, int), means), kernel=kernel)
+    assert post.noise_fraction == pytest.approx(6.0 / 8.0)
+    assert not post.signal_dominates
+    # known measurement noise counts as noise, in the units the returns are scaled to (their std)
+    counts = np.array([1, 2, 4, 1, 1, 2, 1, 4])
+    quiet = ConstantKernel(2.0, "fixed") * Matern(1.0, "fixed", nu=2.5) + WhiteKernel(1e-6, "fixed")
+    post = posterior(features, Evidence(counts, means, 0.5), kernel=quiet)
+    measurement = np.mean(0.5 / counts) / means.std() ** 2
+    assert post.noise_fraction == pytest.approx((1e-6 + measurement) / (2.0 + 1e-6 + measurement), rel=1e-6)
+    assert post.signal_dominates
+
+
+def test_calibration_rescales_the_variance_by_the_shrunk_leave_one_out_residuals():
+    rng = np.random.default_rng(1)
+    features, means = rng.normal(size=(10, 2)), rng.normal(size=10)
+    # a kernel far too sure of itself: residuals of several stds, so the factor hits its bound
+    sure = ConstantKernel(0.05, "fixed") * Matern(1e-3, "fixed", nu=2.5) + WhiteKernel(1e-3, "fixed")
+    plain = posterior(features, Evidence(np.ones(10, int), means), kernel=sure)
+    calibrated = posterior(features, Evidence(np.ones(10, int), means), config=GPConfig(calibrate=True), kernel=sure)
+    assert plain.variance_scale == 1.0 and calibrated.variance_scale == CALIBRATION_BOUNDS[1]
+    np.testing.assert_allclose(calibrated.std, 2.0 * plain.std)
+    np.testing.assert_allclose(calibrated.mean, plain.mean)  # only the intervals move
+    # a kernel of about the right size: the factor is (Σz² + ν) / (n + ν) from the closed form
+    fair = ConstantKernel(1.0, "fixed") * Matern(1.0, "fixed", nu=2.5) + WhiteKernel(0.1, "fixed")
+    post = posterior(features, Evidence(np.ones(10, int), means), config=GPConfig(calibrate=True), kernel=fair)
+    scaled = (means - means.mean()) / means.std()
+    model = GaussianProcessRegressor(fair, alpha=1e-8, optimizer=None).fit(standardise(features, features), scaled)
+    z = leave_one_out(model)[1]
+    expected = (np.sum(z**2) + CALIBRATION_PSEUDO_POLICIES) / (10 + CALIBRATION_PSEUDO_POLICIES)
+    assert CALIBRATION_BOUNDS[0] < expected < CALIBRATION_BOUNDS[1]
+    assert post.variance_scale == pytest.approx(expected, rel=1e-6)
