@@ -14,15 +14,14 @@ policy set (max V − min V), following the π2vec paper (§4, Appendix "Metrics
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
-from sklearn.linear_model import LinearRegression, Ridge
+from sklearn.linear_model import Ridge
 from sklearn.model_selection import KFold
-from sklearn.pipeline import make_pipeline
-from sklearn.preprocessing import StandardScaler
 
 from pi2vec_core.validation import check_finite, check_rank
 
@@ -115,7 +114,20 @@ def spearman(values: np.ndarray, predictions: np.ndarray) -> float:
         return float("nan")
     if np.ptp(values) == 0 or np.ptp(predictions) == 0:
         return 0.0
-    return float(stats.spearmanr(values, predictions).statistic)
+    return _correlation(average_ranks(values), average_ranks(predictions))  # scipy's spearmanr
+
+
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 1..n, ties sharing their mean rank (scipy's rankdata "average", without its per-call overhead,
+    which dominated the studies' inner cross-validation)."""
+    order = np.argsort(x, kind="mergesort")
+    position = np.empty(len(x), dtype=np.intp)
+    position[order] = np.arange(len(x))
+    ordered = x[order]
+    starts = np.r_[True, ordered[1:] != ordered[:-1]]
+    group = np.cumsum(starts)[position]
+    bounds = np.r_[np.flatnonzero(starts), len(x)]
+    return 0.5 * (bounds[group] + bounds[group - 1] + 1)
 
 
 def pearson(values: np.ndarray, predictions: np.ndarray) -> float:
@@ -125,7 +137,13 @@ def pearson(values: np.ndarray, predictions: np.ndarray) -> float:
         return float("nan")
     if np.ptp(values) == 0 or np.ptp(predictions) == 0:
         return 0.0
-    return float(np.corrcoef(values, predictions)[0, 1])
+    return _correlation(values, predictions)
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson's r of two non-constant vectors (np.corrcoef's value at a third of its cost)."""
+    a, b = a - a.mean(), b - b.mean()
+    return float(np.clip(a @ b / np.sqrt((a @ a) * (b @ b)), -1.0, 1.0))
 
 
 def mmrv(values: np.ndarray, predictions: np.ndarray, value_range: float) -> float:
@@ -162,8 +180,13 @@ def summarise(per_fold: np.ndarray) -> MetricSummary:
     mean = float(finite.mean())
     if len(finite) == 1:
         return MetricSummary(mean, float("nan"), float("nan"), 1)
-    half = float(stats.t.ppf(0.975, len(finite) - 1) * finite.std(ddof=1) / np.sqrt(len(finite)))
+    half = float(_t_quantile(len(finite) - 1) * finite.std(ddof=1) / np.sqrt(len(finite)))
     return MetricSummary(mean, mean - half, mean + half, len(finite))
+
+
+@functools.lru_cache(maxsize=None)
+def _t_quantile(dof: int) -> float:
+    return float(stats.t.ppf(0.975, dof))
 
 
 def _check_pair(values: np.ndarray, predictions: np.ndarray) -> None:
@@ -180,12 +203,39 @@ def _check_pair(values: np.ndarray, predictions: np.ndarray) -> None:
 # ----------------------------------------------------------------------------- regression
 
 
-def fit_regressor(representations: np.ndarray, values: np.ndarray, config: RegressionConfig = RegressionConfig()):
-    """A fitted scikit-learn linear model V ≈ f(representation)."""
-    model = Ridge(alpha=config.alpha) if config.alpha > 0 else LinearRegression()
-    if config.standardize:
-        model = make_pipeline(StandardScaler(), model)
-    return model.fit(representations, values)
+@dataclass(frozen=True)
+class LinearFit:
+    """V ≈ ⟨x, coef⟩ + intercept, fitted by ``fit_regressor``; ``scale`` divides x first (standardising)."""
+
+    coef: np.ndarray
+    intercept: float
+    mean: np.ndarray
+    scale: np.ndarray
+
+    def predict(self, representations: np.ndarray) -> np.ndarray:
+        return ((representations - self.mean) / self.scale) @ self.coef + self.intercept
+
+
+def fit_regressor(representations: np.ndarray, values: np.ndarray, config: RegressionConfig = RegressionConfig()) -> LinearFit:
+    """Ridge with an unpenalised intercept (ordinary least squares, minimum norm, at α = 0): the model of
+    scikit-learn's Ridge / LinearRegression (tests/test_evaluation.py checks it against them), in closed
+    form because the studies fit it tens of thousands of times on a few policies, where scikit-learn's
+    per-call checks cost 30× the solve. The smaller of the primal and dual systems is solved."""
+    x = np.asarray(representations, dtype=np.float64)
+    y = np.asarray(values, dtype=np.float64)
+    mean = x.mean(axis=0)
+    scale = np.ones(x.shape[1])
+    if config.standardize:  # as StandardScaler: a column constant up to rounding is left unscaled
+        var, n, eps = x.var(axis=0), len(x), np.finfo(np.float64).eps
+        scale = np.where(var <= n * eps * var + (n * mean * eps) ** 2, 1.0, np.sqrt(var))
+    centred, target = (x - mean) / scale, y - y.mean()
+    if config.alpha == 0:
+        coef = np.linalg.lstsq(centred, target, rcond=None)[0]
+    elif centred.shape[0] < centred.shape[1]:
+        coef = centred.T @ np.linalg.solve(centred @ centred.T + config.alpha * np.eye(len(centred)), target)
+    else:
+        coef = np.linalg.solve(centred.T @ centred + config.alpha * np.eye(centred.shape[1]), centred.T @ target)
+    return LinearFit(coef, float(y.mean()), mean, scale)
 
 
 def predict_returns(
@@ -243,11 +293,19 @@ def cv_splits(num_policies: int, folds: int, repeats: int, seed: int) -> list[tu
         raise ValueError(
             f"{num_policies} policies cannot be split into {folds} folds: lower folds to at most {num_policies} or add policies"
         )
+    return list(_kfold_splits(num_policies, folds, repeats, seed))
+
+
+@functools.lru_cache(maxsize=256)
+def _kfold_splits(num_policies: int, folds: int, repeats: int, seed: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     splits = []
     for repeat in range(repeats):
         splitter = KFold(n_splits=folds, shuffle=True, random_state=seed + repeat)
-        splits.extend(splitter.split(np.arange(num_policies)))
-    return splits
+        for train, test in splitter.split(np.arange(num_policies)):
+            train.setflags(write=False)  # shared between calls
+            test.setflags(write=False)
+            splits.append((train, test))
+    return tuple(splits)
 
 
 def collect_folds(values, splits, folds, predict_fold, chosen=()) -> CVResult:

@@ -5,9 +5,11 @@ import pytest
 
 from pi2vec_core.evaluation import (
     RegressionConfig,
+    average_ranks,
     best_phi_cross_validate,
     cross_validate,
     cv_splits,
+    fit_regressor,
     fit_reward_weights,
     mmrv,
     nmae,
@@ -47,6 +49,18 @@ def test_spearman_by_hand_with_ties_constants_and_single_fold():
     assert spearman(np.array([1.0, 2.0, 3.0]), np.array([5.0, 5.0, 9.0])) == pytest.approx(np.sqrt(3) / 2)
     assert spearman(np.array([1.0, 2.0, 3.0]), np.full(3, 4.0)) == 0.0
     assert np.isnan(spearman(np.array([1.0]), np.array([2.0])))
+
+
+def test_average_ranks_and_spearman_equal_scipys():
+    from scipy import stats
+
+    rng = np.random.default_rng(0)
+    for size in (2, 5, 31):
+        x = rng.integers(0, 4, size=size).astype(float)  # many ties
+        y = rng.normal(size=size)
+        np.testing.assert_array_equal(average_ranks(x), stats.rankdata(x))
+        if np.ptp(x) > 0:
+            assert spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic, abs=1e-12)
 
 
 def test_pearson_by_hand_with_constants_and_single_fold():
@@ -142,6 +156,26 @@ def test_best_phi_picks_the_informative_representation_from_training_folds():
     assert result.chosen == ("informative",) * 6
     direct = cross_validate(candidates["informative"], values, folds=3, repeats=2, seed=0)
     np.testing.assert_allclose(result.per_fold["nmae"], direct.per_fold["nmae"])
+
+
+@pytest.mark.parametrize("shape", [(12, 3), (8, 40)])  # the primal and the dual system
+@pytest.mark.parametrize("alpha", [0.0, 1e-3, 1.0, 100.0])
+@pytest.mark.parametrize("standardize", [False, True])
+def test_fit_regressor_is_scikit_learns_ridge_and_least_squares(shape, alpha, standardize):
+    from sklearn.linear_model import LinearRegression, Ridge
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    rng = np.random.default_rng(int(alpha * 10) + shape[1])
+    x = rng.normal(3.0, 5.0, size=shape)
+    x[:, 1] = 7.0  # a constant column: StandardScaler leaves it unscaled
+    y = x[:, 0] * 2.0 - x[:, 2] + rng.normal(size=shape[0])
+    new = rng.normal(3.0, 5.0, size=(5, shape[1]))
+    reference = Ridge(alpha=alpha) if alpha > 0 else LinearRegression()
+    reference = make_pipeline(StandardScaler(), reference) if standardize else reference
+    expected = reference.fit(x, y).predict(new)
+    got = fit_regressor(x, y, RegressionConfig(alpha=alpha, standardize=standardize)).predict(new)
+    np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-7 * np.abs(expected).max())
 
 
 def test_predict_returns_ranks_new_policies():

@@ -1,0 +1,109 @@
+"""The evaluation's cross-validation (every row of a run's table), closed-form against scikit-learn / scipy.
+
+    .venv/bin/python bench/evaluation_speed.py [--store pi2vec-store] [--rounds 3]
+
+Runs ``run_study`` on the latest run of a store (its measured policies, every fitted row, the
+answer's pool, the GP answer) with the closed-form ridge and ranks the core uses, and with the
+reference implementations they replaced (scikit-learn's Ridge / LinearRegression, scipy's
+spearmanr, a t quantile per summary) patched in, alternating A B A B in one process. Prints
+seconds per study for each, their ratio, and the largest difference between the two tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pi2vec_core import evaluation  # noqa: E402
+from pi2vec_core.evaluation import METRICS, MetricSummary  # noqa: E402
+from pi2vec_core.study import run_study  # noqa: E402
+from pi2vec_core.uncertainty import Evidence  # noqa: E402
+
+
+def reference_regressor(representations, values, config=evaluation.RegressionConfig()):
+    from sklearn.linear_model import LinearRegression, Ridge
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    model = Ridge(alpha=config.alpha) if config.alpha > 0 else LinearRegression()
+    return (make_pipeline(StandardScaler(), model) if config.standardize else model).fit(representations, values)
+
+
+def reference_spearman(values, predictions):
+    if len(values) < 2:
+        return float("nan")
+    if np.ptp(values) == 0 or np.ptp(predictions) == 0:
+        return 0.0
+    return float(stats.spearmanr(values, predictions).statistic)
+
+
+def reference_summarise(per_fold):
+    finite = per_fold[np.isfinite(per_fold)]
+    if len(finite) < 2:
+        return MetricSummary(float(finite.mean()) if len(finite) else float("nan"), float("nan"), float("nan"), len(finite))
+    mean = float(finite.mean())
+    half = float(stats.t.ppf(0.975, len(finite) - 1) * finite.std(ddof=1) / np.sqrt(len(finite)))
+    return MetricSummary(mean, mean - half, mean + half, len(finite))
+
+
+@contextlib.contextmanager
+def reference_implementations():
+    saved = evaluation.fit_regressor, evaluation.spearman, evaluation.summarise
+    evaluation.fit_regressor, evaluation.spearman, evaluation.summarise = (
+        reference_regressor, reference_spearman, reference_summarise)
+    try:
+        yield
+    finally:
+        evaluation.fit_regressor, evaluation.spearman, evaluation.summarise = saved
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", type=Path, default=Path("pi2vec-store"))
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+    from storage.catalog import Catalog
+    from tasks.ranking import load_state
+
+    catalog = Catalog.open_existing(args.store)
+    state = load_state(catalog, catalog.latest_run())
+    measured = state.measured
+    values = state.means[measured]
+    fitted = state.rows(measured)
+    psi = tuple(n for n in fitted if n.startswith("π2vec") and "⊕" not in n)
+    unfitted = {"FQE (OPE)": state.fqe[measured]} if state.fqe is not None else {}
+    evidence = Evidence(state.counts[measured], values, state.episode_variance)
+
+    def study():
+        return run_study(values, fitted, psi, unfitted, state.study, state.candidates, evidence)
+
+    timings = {"closed form": [], "scikit-learn / scipy": []}
+    tables = {}
+    for _ in range(args.rounds):
+        for label in timings:
+            with reference_implementations() if label != "closed form" else contextlib.nullcontext():
+                started = time.process_time()
+                tables[label] = study()
+                timings[label].append(time.process_time() - started)
+    fast, slow = np.median(timings["closed form"]), np.median(timings["scikit-learn / scipy"])
+    difference = max(abs(getattr(tables["closed form"][row].summary[m], "mean") -
+                         getattr(tables["scikit-learn / scipy"][row].summary[m], "mean"))
+                     for row in tables["closed form"] for m in METRICS)
+    print(f"{state.task}: {int(measured.sum())} measured policies, {len(tables['closed form'])} rows, "
+          f"{state.study.folds}-fold × {state.study.repeats}")
+    for label, seconds in timings.items():
+        print(f"  {label:<22} {np.median(seconds):6.2f} CPU-s per study (median of {args.rounds})")
+    print(f"  ratio {slow / fast:.1f}×; largest difference of a table entry: {difference:.2e}")
+
+
+if __name__ == "__main__":
+    main()
