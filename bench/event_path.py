@@ -1,10 +1,12 @@
 """Landing to ranking: a checkpoint renamed into the watched folder, until its predicted rank is in DuckDB.
 
     .venv/bin/python bench/event_path.py [--config configs/quickstart.toml] [--landings 2]
+                                         [--modes resident process-per-run]
 
 Runs what production runs, each as its own process: a local Prefect server, `pi2vec serve`
 (the event-triggered deployment) and `pi2vec watch` on a folder, over a store that already
-ran the config. Each landing is broken down by the timestamps the parts leave: the watcher's
+ran the config; `serve` as the resident evaluator and with a process per run (Prefect's
+runner), one after the other on the same store, so the two are measured side by side. Each landing is broken down by the timestamps the parts leave: the watcher's
 "landed" line, the flow run's creation, start and end on the server, and the first moment
 the new checkpoint's prediction can be read from DuckDB.
 """
@@ -75,12 +77,57 @@ def ranked_at(store: Path, name: str) -> float | None:
     return time.time() if rows[0][0] else None
 
 
+READY = ("Your deployments are being served", "resident evaluator serving")  # Prefect's runner / deploy.resident
+
+
+def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[dict]:
+    """Start `pi2vec serve` (in ``mode``) and `pi2vec watch`, land ``args.landings`` checkpoints one after
+    another, and return each landing's phases; both processes are stopped after."""
+    flag = ["--process-per-run"] if mode == "process-per-run" else []
+    serving = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "serve", *common, *flag], cwd=REPO, env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    interval = [] if args.watch_interval is None else ["--interval", str(args.watch_interval)]
+    watching = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "watch", str(landing), "--store", str(store),
+                                 *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    rows = []
+    try:
+        serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
+        wait_for(lambda: watch_log.first("watching"), 120, "the watcher", interval=0.2)
+        wait_for(lambda: any(serve_log.first(line) for line in READY), 180, "the served deployments")
+        for i in range(args.landings):
+            name = f"landed-{mode}-{i}"
+            partial = save_random_policy(landing / f"{name}.pt.part", seed=seed + i)
+            known = {r.id for r in triggered_runs(url)}
+            landed = time.time()
+            os.rename(partial, landing / f"{name}.pt")
+            ranked = wait_for(lambda: ranked_at(store, name), 600, f"the ranking of {name}", interval=0.2)
+            run = wait_for(lambda: [r for r in triggered_runs(url) if r.id not in known and r.end_time], 120,
+                           "the flow run's end")[0]
+            emitted = watch_log.first(f"{name}.pt")
+            created, started, ended = (t.timestamp() for t in (run.created, run.start_time, run.end_time))
+            rows.append({"landing → event emitted (watch scans)": emitted - landed,
+                         "event → flow run created (trigger)": created - emitted,
+                         "created → started (poll; a new process per run)": started - created,
+                         "started → ranking in DuckDB": ranked - started,
+                         "landing → ranking": ranked - landed,
+                         "flow run (start → end)": ended - started})
+            print(f"{name}: landing to ranking {ranked - landed:.1f} s", flush=True)
+    finally:
+        for process in (serving, watching):
+            stop(process)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=REPO / "configs" / "quickstart.toml")
-    parser.add_argument("--landings", type=int, default=2, help="checkpoints landed one after another")
+    parser.add_argument("--landings", type=int, default=2, help="checkpoints landed one after another, per mode")
+    parser.add_argument("--modes", nargs="+", default=["resident", "process-per-run"],
+                        choices=["resident", "process-per-run"], help="`pi2vec serve` modes, run one after the other")
     parser.add_argument("--watch-interval", type=float, default=None, help="`pi2vec watch --interval` (default: its own)")
     args = parser.parse_args()
+    columns = {}
     with tempfile.TemporaryDirectory(prefix="pi2vec-event-") as tmp:
         work = Path(tmp)
         store, landing, home = work / "store", work / "landing", work / "prefect-home"
@@ -90,50 +137,20 @@ def main() -> None:
         url = api_url(port=port)
         env = {**os.environ, "PREFECT_API_URL": url, "PREFECT_HOME": str(home)}
         common = ["--config", str(args.config), "--store", str(store), "--reports", str(work / "reports")]
-        processes = []
         try:
             base = subprocess.run([sys.executable, "-m", "pi2vec_cli", "run", *common], cwd=REPO, env=env,
                                   capture_output=True, text=True)
             if base.returncode != 0:
                 raise SystemExit(f"base run failed:\n{base.stdout[-2000:]}\n{base.stderr[-2000:]}")
-            serving = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "serve", *common], cwd=REPO, env=env,
-                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                       start_new_session=True)
-            interval = [] if args.watch_interval is None else ["--interval", str(args.watch_interval)]
-            watching = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "watch", str(landing), "--store", str(store),
-                                         *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True, start_new_session=True)
-            processes = [serving, watching]
-            serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
-            wait_for(lambda: watch_log.first("watching"), 120, "the watcher", interval=0.2)
-            wait_for(lambda: serve_log.first("Your deployments are being served"), 180, "the served deployments")
-            rows = []
-            for i in range(args.landings):
-                name = f"landed-{i}"
-                partial = save_random_policy(landing / f"{name}.pt.part", seed=9000 + i)
-                known = {r.id for r in triggered_runs(url)}
-                landed = time.time()
-                os.rename(partial, landing / f"{name}.pt")
-                ranked = wait_for(lambda: ranked_at(store, name), 600, f"the ranking of {name}", interval=0.2)
-                run = wait_for(lambda: [r for r in triggered_runs(url) if r.id not in known and r.end_time], 120,
-                               "the flow run's end")[0]
-                emitted = watch_log.first(f"{name}.pt")
-                created, started, ended = (t.timestamp() for t in (run.created, run.start_time, run.end_time))
-                rows.append({"landing → event emitted (watch scans)": emitted - landed,
-                             "event → flow run created (trigger)": created - emitted,
-                             "created → started (runner poll, process start)": started - created,
-                             "started → ranking in DuckDB": ranked - started,
-                             "landing → ranking": ranked - landed,
-                             "flow run (start → end)": ended - started})
-                print(f"{name}: landing to ranking {ranked - landed:.1f} s", flush=True)
+            for k, mode in enumerate(args.modes):
+                for i, row in enumerate(land(args, common, env, url, store, landing, mode, 9000 + 100 * k), 1):
+                    columns[f"{mode}, landing {i}"] = row
         finally:
-            for process in processes:
-                stop(process)
             stop(server)
-    print(f"\nconfig: {args.config}; {args.landings} landing(s), one after another\n")
-    print("| phase | " + " | ".join(f"landing {i + 1}" for i in range(len(rows))) + " |\n|---|" + "---|" * len(rows))
-    for phase in rows[0]:
-        print(f"| {phase} | " + " | ".join(f"{row[phase]:.1f}" for row in rows) + " |")
+    print(f"\nconfig: {args.config}; {args.landings} landing(s) per mode, one after another\n")
+    print("| phase | " + " | ".join(columns) + " |\n|---|" + "---|" * len(columns))
+    for phase in next(iter(columns.values())):
+        print(f"| {phase} | " + " | ".join(f"{row[phase]:.1f}" for row in columns.values()) + " |")
 
 
 if __name__ == "__main__":

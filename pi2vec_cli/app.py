@@ -588,8 +588,14 @@ def serve(
     interval: float = typer.Option(None, min=1, help="re-rank every N seconds"),
     cron: str = typer.Option(None, help="re-rank on a cron schedule, e.g. '0 * * * *'"),
     poll: float = typer.Option(1.0, min=0.1, help="seconds between the runner's checks for triggered runs"),
+    process_per_run: bool = typer.Option(False, "--process-per-run",
+                                         help="run each flow run in a new process (Prefect's runner) instead of "
+                                              "this warm one"),
 ):
-    """Serve the deployments: scheduled re-rank + run on each "checkpoint landed" event (needs a server)."""
+    """Serve the deployments: scheduled re-rank + run on each "checkpoint landed" event (needs a server).
+
+    Flow runs execute in this process, whose imports are done once (the resident evaluator)."""
+    from deploy.resident import serve_resident
     from deploy.serve import serve_pipeline
 
     if not os.environ.get("PREFECT_API_URL"):
@@ -598,7 +604,8 @@ def serve(
         raise typer.Exit(2)
     try:
         store = store or default_store()
-        serve_pipeline(str(checked_config(config)), str(store), str(reports_root(store, reports)), interval, cron, poll)
+        serving = serve_pipeline if process_per_run else serve_resident
+        serving(str(checked_config(config)), str(store), str(reports_root(store, reports)), interval, cron, poll)
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None
 

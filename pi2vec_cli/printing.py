@@ -123,10 +123,13 @@ def print_store_counts(store: Path, policy_counts: tuple[int, int, int], psi_row
 
 
 def print_imported_datasets(entries: list[dict]) -> None:
-    """Each imported dataset: its size, cameras, lossy frames and the features left out."""
+    """Each imported dataset: its size, cameras, demonstrations mark, lossy frames and the features left out."""
     for entry in entries:
         typer.echo(f"  imported dataset {entry['name']!r}: {entry['kind']}, {entry['episodes']} episodes, "
                    f"{entry['rows']} rows, cameras {sorted(entry['spec']['cameras']) or 'none'} ({entry['source']})")
+        marked = entry.get("demonstrations")
+        typer.echo(f"    demonstrations (action MSE): {len(marked)} episodes marked" if marked else
+                   "    demonstrations (action MSE): none marked, every episode counts")
         lossy = {camera: f["encoding"] for camera, f in entry.get("frames", {}).items() if f.get("lossy")}
         if lossy:
             typer.echo("    lossy frames: " + "; ".join(f"{camera}: {how}" for camera, how in sorted(lossy.items())))

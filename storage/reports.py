@@ -140,9 +140,9 @@ def html_page(run_id: str, evaluation: dict) -> str:
     )
 
 
-def _save(figure, path: Path) -> None:
+def _save(figure, path: Path, tight: bool = True) -> None:
     with atomic_file(path) as handle:
-        figure.savefig(handle, format="png", dpi=90, bbox_inches="tight")
+        figure.savefig(handle, format="png", dpi=90, bbox_inches="tight" if tight else None)
     plt.close(figure)
 
 
@@ -156,8 +156,12 @@ def scatter_figure(evaluation: dict, path: Path) -> None:
     rows = [r for r in evaluation["rows"] if r["oof"]]
     columns = min(4, len(rows))
     lines = (len(rows) + columns - 1) // columns
-    figure, axes = plt.subplots(lines, columns, figsize=(3.4 * columns, 3.3 * lines), squeeze=False,
-                                layout="constrained")
+    # Fixed margins in inches, not a layout engine: constrained layout measured every label's extent
+    # and took half the report's time (about 2 s of a 12-panel page here).
+    width, height = 3.4 * columns, 3.3 * lines + 0.4
+    figure, axes = plt.subplots(lines, columns, figsize=(width, height), squeeze=False)
+    figure.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, bottom=0.5 / height, top=1 - 0.75 / height,
+                           wspace=0.4, hspace=0.45)
     values = evaluation["values"]
     low, high = min(values), max(values)
     for axis, row in zip(axes.flat, rows):
@@ -172,7 +176,7 @@ def scatter_figure(evaluation: dict, path: Path) -> None:
     for axis in list(axes.flat)[len(rows):]:
         axis.axis("off")
     figure.suptitle(f"{evaluation['setting']}: predicted vs true", fontsize=10)
-    _save(figure, path)
+    _save(figure, path, tight=False)
 
 
 def metrics_figure(evaluation: dict, path: Path) -> None:

@@ -41,3 +41,9 @@ def test_paper_best_phi_is_the_lowest_regret_encoder_and_the_average_spans_setti
     table = average_table([a, b])
     # settings from before Pearson r and MMRV existed: their cells are n/a, the others still averaged
     assert "| π2vec state | 0.400 ± 0.196 | 0.600 ± 0.196 | 0.500 ± 0.196 | n/a | n/a | 2 |" in table
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "bench" / "configs").glob("*.toml")))
+def test_the_benchmarks_committed_configs_parse(path):
+    config = parse_config(tomllib.loads(path.read_text()))
+    assert config.dataset.tasks and config.encoders

@@ -203,6 +203,8 @@ def test_demonstrations_are_marked_by_a_column_or_the_cli_without_reimporting(le
     assert "demonstrations (the action-MSE baseline's reference): 2 episodes" in flat(result.output)
     again = import_dataset(store, "parquet", layout, "team")  # same data, no flag: the name keeps its mark
     assert again["cached"] and again["key"] == key and again["demonstrations"] == [1, 2]
+    status = runner.invoke(app, ["status", "--store", str(store)])
+    assert "demonstrations (action MSE): 2 episodes marked" in flat(status.output), status.output
     refused = runner.invoke(app, ["import", "parquet", str(layout), "--name", "team", "--store", str(store),
                                   "--demonstrations", "0,7"])
     assert refused.exit_code == 2 and "has no episode(s) [7]" in flat(refused.output)
@@ -359,6 +361,7 @@ def test_minari_with_its_defaults_imports_jpeg_frames_and_says_they_are_lossy(tm
     assert "camera pixels: frames are lossy (JPEG (minari jpeg_encoding))" in flat(result.output)
     status = runner.invoke(app, ["status", "--store", str(tmp_path / "store")])
     assert "imported dataset 'pendulum'" in status.output and "lossy frames: pixels: JPEG" in flat(status.output)
+    assert "demonstrations (action MSE): none marked, every episode counts" in flat(status.output)
     path = imported_dataset_path(tmp_path / "store", "pendulum")
     manifest = verify_dataset(path)
     assert manifest["frames"] == {"pixels": {"encoding": "JPEG (minari jpeg_encoding)", "lossy": True}}

@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from prefect import flow
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
 from prefect.events.worker import EventsWorker
 from prefect.logging.handlers import APILogWorker
 from prefect.settings import PREFECT_API_URL, temporary_settings
 
+from deploy.resident import run_due
 from deploy.server import api_url, free_port, start_server, stop, wait_for
 from flows.pipeline import pipeline
 from conftest import save_checkpoint
@@ -55,6 +57,31 @@ def flow_runs(deployment_name: str) -> list:
         if not deployments:
             return []
         return client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployments[0].id]}))
+
+
+@flow(name="pi2vec-test-resident")
+def resident_probe(marker: str, fail: bool = False) -> int:
+    """Writes the pid of the process it runs in; raises when asked to."""
+    Path(marker).write_text(str(os.getpid()))
+    if fail:
+        raise RuntimeError("asked to fail")
+    return os.getpid()
+
+
+def test_the_resident_evaluator_runs_due_flow_runs_in_its_own_process_and_survives_a_failure(server, tmp_path):
+    deployment = resident_probe.to_deployment(name="probe", parameters={"marker": str(tmp_path / "none")})
+    deployment_id = deployment.apply()
+    flows = {deployment_id: resident_probe}
+    with get_client(sync_client=True) as client:
+        assert run_due(client, flows) == 0  # nothing scheduled yet
+        good = client.create_flow_run_from_deployment(deployment_id, parameters={"marker": str(tmp_path / "good")})
+        bad = client.create_flow_run_from_deployment(deployment_id,
+                                                     parameters={"marker": str(tmp_path / "bad"), "fail": True})
+        assert run_due(client, flows) == 2
+        assert run_due(client, flows) == 0  # each run is claimed once
+        assert client.read_flow_run(good.id).state.is_completed()
+        assert client.read_flow_run(bad.id).state.is_failed()
+    assert (tmp_path / "good").read_text() == (tmp_path / "bad").read_text() == str(os.getpid())
 
 
 def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
@@ -100,6 +127,7 @@ def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
         assert states["act"] == {"Completed": 1, "Cached": 5} and states["train-psi"] == {"Completed": 4, "Cached": 20}
         assert all(counts.get("Completed", 0) == 0 for task, counts in states.items()
                    if task in ("collect-dataset", "make-zoo", "measure-return", "encode-view", "prepare-features"))
+        assert "in the resident process" in (tmp_path / "serve.log").read_text()  # no new interpreter per run
         print(f"trigger-to-ranking: {latency:.1f} s")
 
         # The 20-second schedule fires re-ranks on its own.
