@@ -8,7 +8,8 @@ estimates (FQE, fully-offline ⟨Ψ, w⟩). All share the same folds.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+import hashlib
+from collections.abc import Mapping, MutableMapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,6 +152,7 @@ def run_study(
     config: StudyConfig,
     answer_candidates: tuple[str, ...] = (),
     evidence: Evidence | None = None,
+    memo: MutableMapping[str, CVResult] | None = None,
 ) -> dict[str, CVResult]:
     """Cross-validate every representation on the measured policies.
 
@@ -164,31 +166,66 @@ def run_study(
         measurement each, noise fitted).
       unfitted: name -> [P] value estimates scored as they are (FQE, fully offline).
       config: folds, repeats, seed, ridge alpha.
+      memo: row key -> CVResult of an earlier study (``study_row_key``): a fitted row whose inputs
+        are unchanged is taken from it, and every row computed here is added to it. Adding an
+        unmeasured policy leaves Actions, each Ψ, the baselines and BEST-φ unchanged; the ⊕ rows
+        and the answer (standardised over every policy) are recomputed.
 
     Returns:
       name -> CVResult, in table order.
     """
     regression = RegressionConfig(alpha=config.alpha)
+    evidence = evidence or Evidence(np.ones(len(values), int), values)
+
+    def row(kind: str, matrices: dict[str, np.ndarray], compute) -> CVResult:
+        key = study_row_key(kind, matrices, values, evidence, config) if memo is not None else None
+        if key is not None:
+            try:
+                return memo[key]
+            except KeyError:
+                pass
+        result = compute()
+        if key is not None:
+            memo[key] = result
+        return result
+
     results = {
-        name: (tuned_cross_validate(rep, values, config) if name in TUNED_BASELINES else
-               cross_validate(rep, values, config.folds, config.repeats, config.seed, regression))
+        name: (row("tuned", {name: rep}, lambda rep=rep: tuned_cross_validate(rep, values, config))
+               if name in TUNED_BASELINES else
+               row("ridge", {name: rep}, lambda rep=rep: cross_validate(rep, values, config.folds, config.repeats,
+                                                                        config.seed, regression)))
         for name, rep in fitted.items()
     }
     if len(best_phi_candidates) > 1:
-        results[BEST_PHI] = best_phi_cross_validate(
-            {n: fitted[n] for n in best_phi_candidates}, values, config.folds, config.repeats, config.seed, regression
-        )
-    row = answer_row(config.answer, config.predictor)
-    if row != BEST_PHI and answer_candidates:
+        candidates = {n: fitted[n] for n in best_phi_candidates}
+        results[BEST_PHI] = row("best-phi", candidates, lambda: best_phi_cross_validate(
+            candidates, values, config.folds, config.repeats, config.seed, regression))
+    answer = answer_row(config.answer, config.predictor)
+    if answer != BEST_PHI and answer_candidates:
         pool = {n: fitted[n] for n in answer_candidates}
         if config.predictor == "gp":
-            results[row] = gp_answer_cross_validate(pool, evidence or Evidence(np.ones(len(values), int), values),
-                                                    config)
+            results[answer] = row("gp-answer", pool, lambda: gp_answer_cross_validate(pool, evidence, config))
         elif len(pool) > 1:
-            results[row] = best_phi_cross_validate(pool, values, config.folds, config.repeats, config.seed, regression)
+            results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
+                pool, values, config.folds, config.repeats, config.seed, regression))
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
+
+
+def study_row_key(kind: str, matrices: Mapping[str, np.ndarray], values: np.ndarray, evidence: Evidence,
+                  config: StudyConfig) -> str:
+    """What a cross-validated row depends on, hashed: its kind, its representations (names and exact
+    values), the measured returns, counts and episode variance, and the study's settings."""
+    digest = hashlib.sha256(f"{kind}\0{sorted(dataclasses.asdict(config).items())}\0{evidence.episode_variance!r}".encode())
+    for array in (np.asarray(evidence.means, dtype=np.float64), np.asarray(evidence.counts, dtype=np.int64),
+                  np.asarray(values, dtype=np.float64)):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    for name in sorted(matrices):
+        matrix = np.ascontiguousarray(matrices[name], dtype=np.float64)
+        digest.update(f"\0{name}\0{matrix.shape}".encode())
+        digest.update(matrix.tobytes())
+    return digest.hexdigest()
 
 
 def tuned_variants(representation: np.ndarray) -> dict[str, np.ndarray]:

@@ -30,6 +30,8 @@ from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
 from storage.files import resolve_in_store
+from storage.study_rows import StoredStudyRows
+from tasks.code_digest import code_digest
 from tasks.common import artifact_key
 from tasks.ranking import (
     ACTIONS,
@@ -109,8 +111,10 @@ def evaluate(
     psi_names = tuple(label.row for label in labels)
     fitted, new, candidates = answer_pool(fitted, new, psi_names, config.answer)
     counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
+    # Rows whose inputs did not change (an unmeasured policy added) are read back, not cross-validated again.
+    stored_rows = StoredStudyRows(store, code_digest(run_study))
     results = run_study(values, fitted, psi_names if len(psi_names) > 1 else (), unfitted, config, candidates,
-                        Evidence(counts, values, episode_variance))
+                        Evidence(counts, values, episode_variance), stored_rows)
 
     predictions, metrics, rows = [], [], []
     for name, result in results.items():
