@@ -262,7 +262,8 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
         fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
                            GPConfig(restarts=0, seed=config.seed))
         measured = np.flatnonzero(counts > 0)  # the posterior's leave-one-out order
-        if not gp_mean_ranks(fitted, pool[name][measured], values[measured], config.alpha):
+        # a ridge needs 2 training policies: below that the GP's mean is the only prediction there is
+        if len(measured) >= 2 and not gp_mean_ranks(fitted, pool[name][measured], values[measured], config.alpha):
             return predict_returns(pool[name][train], values[train], pool[name][test], RegressionConfig(alpha=config.alpha))
         return fitted.mean[test]
 

@@ -185,3 +185,11 @@ def test_a_baseline_row_gets_its_ridge_chosen_by_inner_cv():
     assert tuned.summary["nmae"].mean < 0.5 * plain.summary["nmae"].mean
     assert tuned.chosen and all(name in tuned_variants(actions) for name in tuned.chosen)
     assert set(tuned.chosen) != {"raw α=1"}
+
+
+def test_the_gp_answer_row_still_predicts_from_a_single_training_policy():
+    # 2 measured policies, 2 folds: each fold trains on one policy, where no ridge can be fitted
+    values = np.array([1.0, 3.0])
+    result = run_study(values, {"π2vec a": np.array([[0.0], [1.0]])}, (), {},
+                       StudyConfig(folds=2, repeats=1, answer="best-phi", predictor="gp"), ("π2vec a",))
+    assert np.isfinite(result[answer_row("best-phi", "gp")].predictions).all()
