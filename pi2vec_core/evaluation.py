@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
-from sklearn.linear_model import Ridge
 from sklearn.model_selection import KFold
 
 from pi2vec_core.validation import check_finite, check_rank
@@ -205,15 +204,13 @@ def _check_pair(values: np.ndarray, predictions: np.ndarray) -> None:
 
 @dataclass(frozen=True)
 class LinearFit:
-    """V ≈ ⟨x, coef⟩ + intercept, fitted by ``fit_regressor``; ``scale`` divides x first (standardising)."""
+    """V ≈ ⟨x, coef⟩ + intercept on the raw x, fitted by ``fit_regressor``."""
 
     coef: np.ndarray
     intercept: float
-    mean: np.ndarray
-    scale: np.ndarray
 
     def predict(self, representations: np.ndarray) -> np.ndarray:
-        return ((representations - self.mean) / self.scale) @ self.coef + self.intercept
+        return representations @ self.coef + self.intercept
 
 
 def fit_regressor(representations: np.ndarray, values: np.ndarray, config: RegressionConfig = RegressionConfig()) -> LinearFit:
@@ -235,7 +232,8 @@ def fit_regressor(representations: np.ndarray, values: np.ndarray, config: Regre
         coef = centred.T @ np.linalg.solve(centred @ centred.T + config.alpha * np.eye(len(centred)), target)
     else:
         coef = np.linalg.solve(centred.T @ centred + config.alpha * np.eye(centred.shape[1]), centred.T @ target)
-    return LinearFit(coef, float(y.mean()), mean, scale)
+    coef = coef / scale  # back to the raw x: the same predictions, one matrix product
+    return LinearFit(coef, float(y.mean() - mean @ coef))
 
 
 def predict_returns(
@@ -466,8 +464,8 @@ def fit_reward_weights(cumulants: np.ndarray, rewards: np.ndarray, alpha: float 
       (w [N], b).
     """
     _check_training_set(cumulants, rewards, min_policies=1)
-    model = Ridge(alpha=alpha).fit(cumulants, rewards)
-    return model.coef_.astype(np.float64), float(model.intercept_)
+    fit = fit_regressor(cumulants, rewards, RegressionConfig(alpha=alpha))
+    return fit.coef, fit.intercept
 
 
 def offline_values(psi: np.ndarray, weights: np.ndarray, intercept: float, gamma: float) -> np.ndarray:
