@@ -20,8 +20,8 @@ most of the measured returns' variance (``GP_NOISE_LIMIT``): a fit that puts mos
 the measurement noise is nearly flat, and a heavy-tailed return pushes it there. Its
 leave-one-out residuals (closed form from the fitted kernel) let a caller compare it with another
 predictor on the same policies (``study.gp_mean_ranks``). With
-``GPConfig.calibrate`` the predictive variance is rescaled so that the measured policies' own
-leave-one-out residuals are standard (closed form from the fitted kernel), shrunk towards 1 by
+``GPConfig.calibrate`` the predictive variance is rescaled so that those residuals, standardised,
+have unit variance, shrunk towards 1 by
 ``CALIBRATION_PSEUDO_POLICIES``: marginal likelihood alone left 90% intervals covering 100% of
 held-out returns with one episode per policy and 83% with five.
 """
@@ -238,8 +238,8 @@ def posterior(
     white = _white_level(model.kernel_)
     latent = np.sqrt(np.maximum(z_std**2 - white, 0.0))
     signal = max(float(model.kernel_.diag(x[:1])[0]) - white, 0.0)
-    noise_share = (white + float(np.mean(noise)) / scale**2) / max(signal + white + float(np.mean(noise)) / scale**2,
-                                                                     1e-12)
+    noise_variance = white + float(np.mean(noise)) / scale**2  # τ² and the measurement noise, scaled
+    noise_share = noise_variance / max(signal + noise_variance, 1e-12)
     residuals, z = leave_one_out(model)
     factor = 1.0
     if config.calibrate and len(measured) >= MIN_POLICIES_TO_FIT:
