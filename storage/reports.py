@@ -157,7 +157,7 @@ def scatter_figure(evaluation: dict, path: Path) -> None:
     columns = min(4, len(rows))
     lines = (len(rows) + columns - 1) // columns
     # Fixed margins in inches, not a layout engine: constrained layout measured every label's extent
-    # and took half the report's time (about 2 s of a 12-panel page here).
+    # and took most of the page's time (3.5 vs 1.5 CPU-s for 20 panels: bench/report_speed.py).
     width, height = 3.4 * columns, 3.3 * lines + 0.4
     figure, axes = plt.subplots(lines, columns, figsize=(width, height), squeeze=False)
     figure.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, bottom=0.5 / height, top=1 - 0.75 / height,
