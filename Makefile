@@ -20,12 +20,13 @@ system-packages:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
 	fi
 
-# torch/torchvision first, pinned: pip takes them from this machine's local wheels.
-$(STAMP): pyproject.toml
+# torch/torchvision first, pinned: pip takes them from this machine's local wheels. Then everything
+# at the versions in constraints.txt, the ones the suite last passed with.
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.14.1 torchvision==0.29.1
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 run: setup
@@ -34,8 +35,11 @@ run: setup
 server: setup
 	$(BIN)/pi2vec server
 
+# A bound on the suite (it takes ~20 min on 2 cores): a hang ends as a failure that shows where it
+# hung (pytest prints the interrupted test's stack and the slowest tests), not as a silent CI timeout.
+TEST_TIME_LIMIT ?= 60m
 test: setup
-	$(BIN)/python -m pytest -q
+	timeout --signal=INT --kill-after=90 $(TEST_TIME_LIMIT) $(BIN)/python -m pytest -q --durations=25
 
 # Benchmark extra only (bench/fqe_vs_d3rlpy.py): d3rlpy pins gymnasium 1.0, so it gets its own venv.
 bench-d3rlpy:

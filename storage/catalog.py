@@ -114,7 +114,8 @@ def connect(path: Path) -> duckdb.DuckDBPyConnection:
     delay = 0.05
     while True:
         try:
-            return duckdb.connect(str(path))
+            # one DuckDB thread: the catalog's queries are tiny, and fewer threads leave less to race at close
+            return duckdb.connect(str(path), config={"threads": 1})
         except duckdb.IOException as error:
             if "lock" not in str(error).lower() or time.monotonic() > deadline:
                 raise
@@ -481,7 +482,7 @@ class Catalog:
     def runs_on_dataset(self, dataset_key: str) -> list[dict]:
         """Completed runs whose ranking inputs are Ψ of dataset ``dataset_key`` (any D_can), oldest first."""
         rows = self.query("select run_id, task, finished_at from runs where status = 'completed' "
-                          "and ranking_inputs->>'$.catalog_key' like ? order by finished_at, run_id",
+                          "and (ranking_inputs->>'$.catalog_key') like ? order by finished_at, run_id",
                           [f"{dataset_key}-%"])
         return [{"run_id": r, "setting": t, "finished_at": str(f)} for r, t, f in rows]
 
