@@ -1,4 +1,8 @@
+import faulthandler
+import os
 import signal
+import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -115,3 +119,65 @@ def signals_restored(request):
             if handler is not None:  # None: set outside Python, cannot be put back from here
                 signal.signal(sig, handler)
             warnings.warn(f"{request.node.nodeid} left {sig.name} changed; restored")
+
+
+EXIT_GRACE_SECONDS = 120
+SESSION_MARK = f"PI2VEC_TEST_SESSION={os.getpid()}"  # inherited by every process the tests start
+
+
+def pytest_configure(config):
+    os.environ["PI2VEC_TEST_SESSION"] = str(os.getpid())
+
+
+def started_by_this_session() -> set[int]:
+    """Live processes whose environment carries this session's mark, less pytest itself and the
+    Prefect servers pytest runs in-process for its own flows (they live as long as the session)."""
+    found = set()
+    for proc in Path("/proc").iterdir():
+        try:
+            if not proc.name.isdigit() or int(proc.name) == os.getpid() \
+                    or SESSION_MARK.encode() not in (proc / "environ").read_bytes().split(b"\0"):
+                continue
+            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if parent == os.getpid() and b"uvicorn" in (proc / "cmdline").read_bytes():
+                continue
+            found.add(int(proc.name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return found
+
+
+@pytest.fixture(autouse=True)
+def no_process_outlives_its_test(request):
+    """A process a test started and left running (a hung `pi2vec run`, an orphaned server) is killed
+    here and named in a warning: left alone, one kept both cores busy for every later test."""
+    before = started_by_this_session()
+    yield
+    left = started_by_this_session() - before
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            continue
+    if left:
+        warnings.warn(f"{request.node.nodeid} left processes {sorted(left)} running; killed")
+
+
+def pytest_unconfigure(config):
+    """If the interpreter then hangs on its way out (a thread that never ends, an atexit hook), print
+    every thread's stack and leave with the session's status instead of hanging CI."""
+    status = getattr(config, "_pi2vec_exit_status", 1)
+
+    def leave():
+        print(f"\npytest did not exit {EXIT_GRACE_SECONDS} s after the session; its threads:",
+              file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(all_threads=True)
+        os._exit(int(status))
+
+    timer = threading.Timer(EXIT_GRACE_SECONDS, leave)
+    timer.daemon = True
+    timer.start()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    session.config._pi2vec_exit_status = exitstatus

@@ -45,7 +45,12 @@ def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: 
     workdir = workdir or store.parent
     log = workdir / f"{store.name}-{time.monotonic_ns()}.log"
     process = start(store, config, log=log, workdir=workdir)
-    process.wait(timeout)
+    try:
+        process.wait(timeout)
+    except subprocess.TimeoutExpired:  # a hung run must not go on eating the cores of the tests after it
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(30)
+        raise
     return process.returncode, log.read_text(errors="replace")
 
 
