@@ -55,11 +55,12 @@ def evaluate(
 ) -> dict:
     """Metrics of every representation on the measured policies; predicted returns of the others.
 
-    ``policies``: dicts with policy_id, name and measured_return (None = unmeasured).
+    ``policies``: dicts with policy_id, name and measured_return (None = unmeasured), in any order.
     ``features``: "<encoder>/<variant>" -> the reduced φ file that Ψ was trained on.
     ``catalog_key``: which D_can's Ψ and baseline rows to read.
     ``selection``: SelectionConfig fields (interval level, neighbours shown).
     """
+    policies = sorted(policies, key=lambda p: p["policy_id"])  # folds follow rows: any listing order, one answer
     catalog = Catalog(store)
     ids = [p["policy_id"] for p in policies]
     psi = catalog.psi_vectors(catalog_key, ids)

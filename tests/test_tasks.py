@@ -191,6 +191,13 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     parts = [state.representations["π2vec state"], state.representations["Actions"]]
     np.testing.assert_allclose(state.representations["π2vec state ⊕ Actions"], join_blocks(parts))
 
+    # the cross-validation folds follow the policies, not the order they were listed in
+    catalog.start_run("run-3", {}, "drawer-open-v3")
+    reordered = evaluate.fn(store, "run-3", "drawer-open-v3", dataset, dataset["key"], policies[::-1], labels,
+                            {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
+    assert reordered["rows"] == result["rows"] and reordered["ranked_with"] == result["ranked_with"]
+    assert reordered["ranking"] == result["ranking"]
+
 
 def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset):
     with pytest.raises(ValueError, match="cannot be split into 2 folds"):
