@@ -22,6 +22,10 @@ HOST, PORT = "127.0.0.1", 4200
 TEMPORARY_SERVER_TIMEOUT = float(os.environ.get("PI2VEC_SERVER_STARTUP_TIMEOUT", "300"))
 
 
+class ServerStartError(RuntimeError):
+    """A Prefect server we started exited or did not answer in time."""
+
+
 class TemporaryServerError(RuntimeError):
     """The temporary Prefect server of a run did not come up."""
 
@@ -72,11 +76,19 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
     """Start ``prefect server start`` in the background and wait until /api/health answers
     (``die_with_parent``: a temporary server, stopped by the kernel if this process dies).
 
-    Raises RuntimeError (with the server's log tail) if it exits or does not come up in time.
+    Raises ServerStartError (with the server's log tail) if it exits or does not come up in time.
     """
+    process = launch_server(home, host, port, log, ui, die_with_parent)
+    wait_until_healthy(process, api_url(host, port), log or home / "server.log", timeout)
+    return process
+
+
+def launch_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, log: Path | None = None,
+                  ui: bool = True, die_with_parent: bool = False) -> subprocess.Popen:
+    """``start_server`` without the wait: the server boots while the caller does something else."""
     url = api_url(host, port)
     if is_healthy(url):
-        raise RuntimeError(f"a server already answers at {url}: use it (export PREFECT_API_URL={url}) or pick --port")
+        raise ServerStartError(f"a server already answers at {url}: use it (export PREFECT_API_URL={url}) or pick --port")
     home.mkdir(parents=True, exist_ok=True)
     log = log or home / "server.log"
     env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
@@ -89,15 +101,21 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
         stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True,
         preexec_fn=_die_with_parent if die_with_parent else None,
     )
+    return process
+
+
+def wait_until_healthy(process: subprocess.Popen, url: str, log: Path, timeout: float) -> None:
+    """Wait until the launched server answers at ``url``; stopped and ServerStartError (with its log
+    tail) if it exits or does not answer within ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if process.poll() is not None:
-            raise RuntimeError(f"prefect server exited with code {process.returncode}; log {log}:\n{tail(log)}")
+            raise ServerStartError(f"prefect server exited with code {process.returncode}; log {log}:\n{tail(log)}")
         if is_healthy(url):
-            return process
+            return
         time.sleep(0.5)
     stop(process)
-    raise RuntimeError(f"prefect server did not answer at {url} within {timeout:.0f} s; log {log}:\n{tail(log)}")
+    raise ServerStartError(f"prefect server did not answer at {url} within {timeout:.0f} s; log {log}:\n{tail(log)}")
 
 
 @contextlib.contextmanager
@@ -115,8 +133,8 @@ def _one_start_at_a_time(home: Path, timeout: float):
                 break
             except BlockingIOError:
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"another process has been starting a Prefect server in {home} "
-                                       f"for over {timeout:.0f} s") from None
+                    raise ServerStartError(f"another process has been starting a Prefect server in {home} "
+                                           f"for over {timeout:.0f} s") from None
                 time.sleep(0.2)
         try:
             yield
@@ -125,31 +143,41 @@ def _one_start_at_a_time(home: Path, timeout: float):
 
 
 @contextlib.contextmanager
-def prefect_api(timeout: float | None = None, on_start=None):
+def prefect_api(timeout: float | None = None, on_start=None, meanwhile=None):
     """Yield the Prefect API URL that flow runs of this process report to.
 
     A configured PREFECT_API_URL (environment or Prefect profile) is used as it is. Otherwise a
     local server (no UI) is started on a free port in this PREFECT_HOME, waited for up to
     ``timeout`` s (default $PI2VEC_SERVER_STARTUP_TIMEOUT or 300), and stopped on exit, after
     Prefect's log and event queues are sent. Raises TemporaryServerError if it cannot start.
+    ``meanwhile()`` is called before the wait (the caller's imports: they use the other core
+    while the server boots), and before the yield when a server is configured.
     """
     from prefect.events.worker import EventsWorker
     from prefect.logging.handlers import APILogWorker
     from prefect.settings import PREFECT_API_URL, PREFECT_HOME, temporary_settings
 
+    meanwhile = meanwhile or (lambda: None)
     configured = PREFECT_API_URL.value()
     if configured:
+        meanwhile()
         yield configured
         return
     if on_start is not None:
         on_start()
     home, timeout = Path(PREFECT_HOME.value()), timeout or TEMPORARY_SERVER_TIMEOUT
+    log = home / "pi2vec-temporary-server.log"
     try:
         with _one_start_at_a_time(home, timeout):
             port = free_port()
-            process = start_server(home, port=port, log=home / "pi2vec-temporary-server.log", timeout=timeout,
-                                   ui=False, die_with_parent=True)
-    except RuntimeError as error:
+            process = launch_server(home, port=port, log=log, ui=False, die_with_parent=True)
+            try:
+                meanwhile()
+            except BaseException:
+                stop(process)
+                raise
+            wait_until_healthy(process, api_url(port=port), log, timeout)
+    except ServerStartError as error:
         raise TemporaryServerError(
             f"could not start a temporary Prefect server for this run: {error}\n"
             "Start one with `pi2vec server` and export the PREFECT_API_URL it prints, or allow a slower start "

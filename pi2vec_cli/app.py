@@ -171,16 +171,22 @@ def run_and_print(config: Path, store: Path, reports: Path | None, refresh: bool
                   dask_address: str | None, dask_workers: int | None, timings: bool = False) -> dict:
     started = time.perf_counter()
     from deploy.server import prefect_api
-    from flows.pipeline import pipeline
 
-    phases = {"imports": time.perf_counter() - CLI_LOADED}
+    phases, loaded = {}, {}
+
+    def import_pipeline():  # while a temporary server boots, on the other core
+        from flows.pipeline import pipeline
+
+        loaded["pipeline"] = pipeline
+        phases["imports"] = time.perf_counter() - CLI_LOADED
+
     try:
-        with prefect_api(on_start=lambda: typer.echo(
+        with prefect_api(meanwhile=import_pipeline, on_start=lambda: typer.echo(
                 "PREFECT_API_URL is not set: starting a temporary local Prefect server for this run "
                 "(`pi2vec server` keeps one running, with the dashboard)")):
-            phases["server"] = time.perf_counter() - CLI_LOADED - phases["imports"]
+            phases["server (after the imports)"] = time.perf_counter() - CLI_LOADED - phases["imports"]
             flow_started = time.perf_counter()
-            result = pipeline(config_path=str(config), store=str(store), reports_root=str(reports_root(store, reports)),
+            result = loaded["pipeline"](config_path=str(config), store=str(store), reports_root=str(reports_root(store, reports)),
                               refresh=refresh, extra_checkpoints=extra, dask_address=dask_address,
                               dask_workers=dask_workers)
             flow_seconds = time.perf_counter() - flow_started
