@@ -127,6 +127,10 @@ SESSION_MARK = f"PI2VEC_TEST_SESSION={os.getpid()}"  # inherited by every proces
 
 def pytest_configure(config):
     os.environ["PI2VEC_TEST_SESSION"] = str(os.getpid())
+    # started in the background of a script (as CI may be), pytest inherits SIGINT ignored; make test's
+    # time limit sends SIGINT so that pytest stops with the hung test's stack and the slowest tests
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def started_by_this_session() -> set[int]:

@@ -190,3 +190,26 @@ def test_a_temporary_server_that_cannot_start_in_time_is_a_clear_error(project, 
     assert done.returncode == 1
     assert "could not start a temporary Prefect server" in done.stderr
     assert "PI2VEC_SERVER_STARTUP_TIMEOUT" in done.stderr and "pi2vec server" in done.stderr
+
+
+def test_an_error_while_the_temporary_server_boots_is_raised_as_it_is_and_stops_the_server(tmp_path, cold_env):
+    """The run's imports happen while its server boots: if they fail, that error reaches the user (not a
+    server error) and the server is stopped."""
+    home = tmp_path / "home"
+    # on stdin, not in argv: the probe's own command line must not look like a server's (conftest.servers_of)
+    code = ("import os, sys\n"
+            "from deploy.server import prefect_api\n"
+            "sys.path.insert(0, 'tests')\n"
+            "from conftest import no_server_outlives\n"
+            "def imports(): raise ImportError('no module named missing_dependency')\n"
+            "try:\n"
+            "    with prefect_api(meanwhile=imports): pass\n"
+            "except Exception as error:\n"
+            "    print(type(error).__name__, error)\n"
+            "print('servers left while the run lives:', no_server_outlives(os.environ['PREFECT_HOME']))\n")
+    done = subprocess.run([sys.executable, "-"], input=code, cwd=ROOT, env={**cold_env, "PREFECT_HOME": str(home)},
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "ImportError no module named missing_dependency" in done.stdout  # not a server error
+    assert "servers left while the run lives: []" in done.stdout
+    assert (home / "pi2vec-temporary-server.log").is_file()  # it had been launched
