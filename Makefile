@@ -35,9 +35,10 @@ run: setup
 server: setup
 	$(BIN)/pi2vec server
 
-# A bound on the suite (it takes ~20 min on 2 cores): a hang ends as a failure that shows where it
-# hung (pytest prints the interrupted test's stack and the slowest tests), not as a silent CI timeout.
-TEST_TIME_LIMIT ?= 60m
+# A bound on the suite (30-35 min on 2 cores): a hang ends as a failure that shows where it hung
+# (pytest prints the interrupted test's stack and the slowest tests), not as a silent CI timeout.
+# 75 min: a slow machine still finishes, and set-up + 75 min stays inside CI's 90.
+TEST_TIME_LIMIT ?= 75m
 test: setup
 	timeout --signal=INT --kill-after=90 $(TEST_TIME_LIMIT) $(BIN)/python -m pytest -q --durations=25
 
