@@ -78,8 +78,9 @@ def start_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT, 
 
     Raises ServerStartError (with the server's log tail) if it exits or does not come up in time.
     """
+    log = log or home / "server.log"
     process = launch_server(home, host, port, log, ui, die_with_parent)
-    wait_until_healthy(process, api_url(host, port), log or home / "server.log", timeout)
+    wait_until_healthy(process, api_url(host, port), log, timeout)
     return process
 
 
@@ -95,13 +96,12 @@ def launch_server(home: Path = DEFAULT_HOME, host: str = HOST, port: int = PORT,
            "PREFECT_SERVER_API_HOST": host, "PREFECT_SERVER_API_PORT": str(port)}
     env.pop("PREFECT_API_URL", None)
     handle = open(log, "ab")
-    process = subprocess.Popen(
+    return subprocess.Popen(
         [sys.executable, "-m", "prefect", "server", "start", "--host", host, "--port", str(port),
          *([] if ui else ["--no-ui"])],
         stdout=handle, stderr=subprocess.STDOUT, env=env, start_new_session=True,
         preexec_fn=_die_with_parent if die_with_parent else None,
     )
-    return process
 
 
 def wait_until_healthy(process: subprocess.Popen, url: str, log: Path, timeout: float) -> None:

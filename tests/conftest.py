@@ -83,17 +83,24 @@ def flat(output: str) -> str:
     return " ".join(output.replace("│", " ").split())
 
 
+def live_processes():
+    """(pid, environment entries, command line, parent pid) of every live process we may read."""
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            environ = (proc / "environ").read_bytes().split(b"\0")
+            cmdline = (proc / "cmdline").read_bytes()
+            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):  # gone meanwhile, or not ours to read
+            continue
+        yield int(proc.name), environ, cmdline, parent
+
+
 def servers_of(prefect_home: str | Path) -> list[str]:
     """PIDs of live Prefect server processes started with this PREFECT_HOME."""
-    found = []
-    for proc in Path("/proc").iterdir():
-        try:
-            if proc.name.isdigit() and f"PREFECT_HOME={prefect_home}".encode() in (proc / "environ").read_bytes() \
-                    and b"server" in (proc / "cmdline").read_bytes():
-                found.append(proc.name)
-        except OSError:
-            continue
-    return found
+    entry = f"PREFECT_HOME={prefect_home}".encode()
+    return [str(pid) for pid, environ, cmdline, _ in live_processes() if entry in environ and b"server" in cmdline]
 
 
 def no_server_outlives(prefect_home: str | Path, timeout: float = 30.0) -> list[str]:
@@ -122,11 +129,11 @@ def signals_restored(request):
 
 
 EXIT_GRACE_SECONDS = 120
-SESSION_MARK = f"PI2VEC_TEST_SESSION={os.getpid()}"  # inherited by every process the tests start
+SESSION = str(os.getpid())  # set as PI2VEC_TEST_SESSION, inherited by every process the tests start
 
 
 def pytest_configure(config):
-    os.environ["PI2VEC_TEST_SESSION"] = str(os.getpid())
+    os.environ["PI2VEC_TEST_SESSION"] = SESSION
     # started in the background of a script (as CI may be), pytest inherits SIGINT ignored; make test's
     # time limit sends SIGINT so that pytest stops with the hung test's stack and the slowest tests
     if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
@@ -136,19 +143,9 @@ def pytest_configure(config):
 def started_by_this_session() -> set[int]:
     """Live processes whose environment carries this session's mark, less pytest itself and the
     Prefect servers pytest runs in-process for its own flows (they live as long as the session)."""
-    found = set()
-    for proc in Path("/proc").iterdir():
-        try:
-            if not proc.name.isdigit() or int(proc.name) == os.getpid() \
-                    or SESSION_MARK.encode() not in (proc / "environ").read_bytes().split(b"\0"):
-                continue
-            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            if parent == os.getpid() and b"uvicorn" in (proc / "cmdline").read_bytes():
-                continue
-            found.add(int(proc.name))
-        except (OSError, ValueError, IndexError):
-            continue
-    return found
+    mark, me = f"PI2VEC_TEST_SESSION={SESSION}".encode(), os.getpid()
+    return {pid for pid, environ, cmdline, parent in live_processes()
+            if pid != me and mark in environ and not (parent == me and b"uvicorn" in cmdline)}
 
 
 @pytest.fixture(autouse=True)
