@@ -26,7 +26,6 @@ sys.path.insert(0, str(REPO))
 from pi2vec_core import evaluation  # noqa: E402
 from pi2vec_core.evaluation import METRICS, MetricSummary  # noqa: E402
 from pi2vec_core.study import run_study  # noqa: E402
-from pi2vec_core.uncertainty import Evidence  # noqa: E402
 
 
 def reference_regressor(representations, values, config=evaluation.RegressionConfig()):
@@ -76,15 +75,14 @@ def main() -> None:
 
     catalog = Catalog.open_existing(args.store)
     state = load_state(catalog, catalog.latest_run())
-    measured = state.measured
-    values = state.means[measured]
-    fitted = state.rows(measured)
-    psi = tuple(n for n in fitted if n.startswith("π2vec") and "⊕" not in n)
-    unfitted = {"FQE (OPE)": state.fqe[measured]} if state.fqe is not None else {}
-    evidence = Evidence(state.counts[measured], values, state.episode_variance)
+    snapshot = state.snapshot
+    measured = snapshot.measured
+    values, fitted = snapshot.values, snapshot.rows(measured)
+    unfitted = {name: estimate[measured] for name, estimate in snapshot.estimates.items()}
 
     def study():
-        return run_study(values, fitted, psi, unfitted, state.study, state.candidates, evidence)
+        return run_study(values, fitted, snapshot.psi_rows, unfitted, state.study, snapshot.candidates,
+                         snapshot.evidence())
 
     timings = {"closed form": [], "scikit-learn / scipy": []}
     tables = {}

@@ -53,11 +53,12 @@ def store_set(store: Path) -> tuple[str, np.ndarray, list[Evidence]]:
 
     catalog = Catalog.open_existing(store)
     state = load_state(catalog, catalog.latest_run())
-    measured = state.measured
-    name = ranking_representation(state.means[measured], state.rows(measured), state.candidates, state.study)
-    evidence = Evidence(state.counts[measured], state.means[measured], state.episode_variance)
+    snapshot = state.snapshot
+    measured = snapshot.measured
+    name = ranking_representation(snapshot.values, snapshot.rows(measured), snapshot.candidates, state.study)
+    evidence = snapshot.evidence()
     label = f"{store.name} ({state.task}, {int(measured.sum())} policies, {int(np.median(evidence.counts))} episodes each), {name}"
-    return label, state.representations[name][measured], [evidence]
+    return label, snapshot.representations[name][measured], [evidence]
 
 
 def summarise(features: np.ndarray, evidences: list[Evidence], calibrate: bool, repeats: int, level: float) -> dict:

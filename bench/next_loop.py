@@ -33,7 +33,8 @@ sys.path.insert(0, str(REPO))
 
 from pi2vec_core.aggregate import actions_representation  # noqa: E402
 from pi2vec_core.ranking import SelectionConfig  # noqa: E402
-from pi2vec_core.study import ACTIONS, DEFAULT_ANSWER, FQE_FIT, StudyConfig, answer_pool  # noqa: E402
+from pi2vec_core.setting import snapshot_of  # noqa: E402
+from pi2vec_core.study import DEFAULT_ANSWER, StudyConfig  # noqa: E402
 from tasks.ranking import SettingState, current_ranking, current_recommendation  # noqa: E402
 
 BASELINES = "best-with-baselines"
@@ -43,10 +44,9 @@ METHODS = ("random order", "ranking order", "next (rule = ranking)", "next (rule
 
 def state_of(names, features, fqe, measured, values, rule, answer=DEFAULT_ANSWER) -> SettingState:
     counts = np.isin(np.arange(len(names)), measured).astype(int)
-    representations, _, candidates = answer_pool({ACTIONS: features, FQE_FIT: fqe[:, None]}, {}, (), answer)
-    return SettingState("sim", "sim", [{"policy_id": n, "name": n} for n in names], counts,
-                        np.where(counts > 0, values, 0.0), None, representations, candidates, fqe,
-                        StudyConfig(answer=answer), SelectionConfig(budget=1, rule=rule))
+    snapshot = snapshot_of("sim", names, names, counts, np.where(counts > 0, values, 0.0), None, features, {}, answer,
+                           fqe=fqe)
+    return SettingState("sim", snapshot, StudyConfig(answer=answer), SelectionConfig(budget=1, rule=rule))
 
 
 def rounds_to_best(method: str, names, features, fqe, values, start: list[int], rng, limit: int) -> int:

@@ -25,7 +25,7 @@ from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.baselines import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
-from pi2vec_core.study import DEFAULT_ANSWER, DEFAULT_PREDICTOR, StudyConfig, check_answer
+from pi2vec_core.study import StudyConfig, check_answer
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
 
@@ -97,14 +97,15 @@ class EvaluationConfig:
     with (empty: the dataset's mark from `pi2vec import --demonstrations`, else every episode).
     """
 
-    folds: int = 3
-    repeats: int = 10
-    seed: int = 0
+    # the study's fields take the method's defaults: one set of defaults (StudyConfig's)
+    folds: int = StudyConfig.folds
+    repeats: int = StudyConfig.repeats
+    seed: int = StudyConfig.seed
     canonical_seed: int = 0
     canonical_states: str = "uniform"
-    alpha: float = 1.0
-    answer: str = DEFAULT_ANSWER
-    predictor: str = DEFAULT_PREDICTOR
+    alpha: float = StudyConfig.alpha
+    answer: str = StudyConfig.answer
+    predictor: str = StudyConfig.predictor
     fqe: bool = True
     offline: bool = True
     demonstrations: tuple[int, ...] = ()

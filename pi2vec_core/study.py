@@ -33,6 +33,7 @@ ACTIONS = "Actions"
 # error ranks higher, nothing fitted) and, as log error, a 1-d representation regressed like the others.
 ACTION_MSE = "action MSE (no fit)"
 ACTION_MSE_FIT = "action MSE (fit)"
+FQE = "FQE (OPE)"  # the FQE estimate scored as it is
 FQE_FIT = "FQE (fit)"  # the FQE estimate as a 1-d representation, regressed to returns like the others
 TUNED_BASELINES = (ACTIONS, ACTION_MSE_FIT, FQE_FIT)
 JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into one representation

@@ -9,23 +9,13 @@ from prefect import task
 from prefect.artifacts import create_markdown_artifact
 from prefect.context import TaskRunContext
 
-from pi2vec_core.baselines import action_error_representation, demonstration_mark
+from pi2vec_core.baselines import demonstration_mark
 from pi2vec_core.encoders import transition_features
 from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
+from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.representation import transition_rows
-from pi2vec_core.ranking import SelectionConfig, rank_with_intervals
-from pi2vec_core.study import (
-    ACTION_MSE,
-    ACTION_MSE_FIT,
-    FQE_FIT,
-    PsiLabel,
-    StudyConfig,
-    answer_pool,
-    answer_row,
-    ranking_representation,
-    run_study,
-)
-from pi2vec_core.uncertainty import Evidence, GPConfig, calibration
+from pi2vec_core.setting import SettingSnapshot, answer_setting, check_enough_measured, with_estimates
+from pi2vec_core.study import ACTION_MSE, PsiLabel, StudyConfig, answer_row, run_study
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
@@ -34,17 +24,14 @@ from storage.study_rows import StoredStudyRows
 from tasks.code_digest import code_digest
 from tasks.common import artifact_key
 from tasks.ranking import (
-    ACTIONS,
-    FQE,
     current_recommendation,
     load_state,
-    measurement_evidence,
     ranking_entries,
     ranking_inputs,
+    read_snapshot,
     recommendation_markdown,
 )
 
-CALIBRATION_REPEATS = 3
 STUDY_FIELDS = tuple(f.name for f in dataclasses.fields(StudyConfig))
 
 
@@ -61,64 +48,23 @@ def evaluate(
     ``selection``: SelectionConfig fields (interval level, neighbours shown).
     """
     policies = sorted(policies, key=lambda p: p["policy_id"])  # folds follow rows: any listing order, one answer
+    config = StudyConfig(**{k: evaluation[k] for k in STUDY_FIELDS if k in evaluation})  # else the defaults
+    selection_config = SelectionConfig(**(selection or {}))
+    check_enough_measured(sum(p["measured_return"] is not None for p in policies), config.folds)  # before any read
     catalog = Catalog(store)
-    ids = [p["policy_id"] for p in policies]
-    psi = catalog.psi_vectors(catalog_key, ids)
-    baselines = catalog.baseline_vectors(catalog_key, ids)
+    configured = [PsiLabel.parse(key) for key in features]  # encoders no longer configured: out
+    snapshot = read_snapshot(catalog, setting, catalog_key, policies, configured, config.answer, complete=True)
+    labels = [label for label in sorted(configured) if label.row in snapshot.psi_rows]
+    if evaluation.get("offline", True) and labels:
+        snapshot = with_estimates(snapshot, offline_estimates(store, dataset, features, labels, snapshot, gamma))
+    # Rows whose inputs did not change (an unmeasured policy added) are read back, not cross-validated again.
+    answer = answer_setting(snapshot, config, selection_config, StoredStudyRows(store, code_digest(run_study)))
+
     measured = [p for p in policies if p["measured_return"] is not None]
     unmeasured = [p for p in policies if p["measured_return"] is None]
-    if len(measured) < evaluation["folds"]:
-        raise ValueError(
-            f"{len(measured)} measured policies cannot be split into {evaluation['folds']} folds: "
-            "lower evaluation.folds or measure more policies"
-        )
-    values = np.array([p["measured_return"] for p in measured])
-
-    def matrix(vectors: dict[str, list[float]], group: list[dict]) -> np.ndarray:
-        missing = [p["name"] for p in group if p["policy_id"] not in vectors]
-        if missing:
-            raise ValueError(f"no stored representation for {missing}: rerun with --refresh to rebuild the catalog")
-        return np.array([vectors[p["policy_id"]] for p in group], dtype=np.float64)
-
-    labels = sorted(PsiLabel(*k) for k in psi if PsiLabel(*k).key in features)  # encoders no longer configured: out
-    fitted = {ACTIONS: matrix(baselines["actions"], measured)}
-    new = {ACTIONS: matrix(baselines["actions"], unmeasured)} if unmeasured else {}
-    unfitted = {}
-    errors = baselines.get("action_mse", {})
-    if all(p["policy_id"] in errors for p in policies):  # a catalog written before the baseline existed has none
-        measured_error = matrix(errors, measured)[:, 0]
-        fitted[ACTION_MSE_FIT] = action_error_representation(measured_error)
-        if unmeasured:
-            new[ACTION_MSE_FIT] = action_error_representation(matrix(errors, unmeasured)[:, 0])
-        unfitted[ACTION_MSE] = -measured_error
-    for label in labels:
-        fitted[label.row] = matrix(psi[(label.encoder, label.variant)], measured)
-        if unmeasured:
-            new[label.row] = matrix(psi[(label.encoder, label.variant)], unmeasured)
-    if "fqe" in baselines:
-        fitted[FQE_FIT] = matrix(baselines["fqe"], measured)
-        unfitted[FQE] = fitted[FQE_FIT][:, 0]
-        if unmeasured:
-            new[FQE_FIT] = matrix(baselines["fqe"], unmeasured)
-    if evaluation.get("offline", True) and labels:
-        steps = read_steps(resolve_in_store(store, dataset["path"]))
-        t = transition_rows(steps["is_last"])
-        for label in labels:
-            phi = read_matrix(resolve_in_store(store, features[label.key]["path"]), "phi")
-            cumulants = transition_features(phi[t], phi[t + 1], label.variant)
-            weights, intercept = fit_reward_weights(cumulants, steps["reward"][t])
-            unfitted[label.offline_row] = offline_values(fitted[label.row], weights, intercept, gamma)
-    config = StudyConfig(**{k: evaluation[k] for k in STUDY_FIELDS if k in evaluation})  # else the defaults
-    psi_names = tuple(label.row for label in labels)
-    fitted, new, candidates = answer_pool(fitted, new, psi_names, config.answer)
-    counts, _, episode_variance = measurement_evidence(catalog, setting, measured)
-    # Rows whose inputs did not change (an unmeasured policy added) are read back, not cross-validated again.
-    stored_rows = StoredStudyRows(store, code_digest(run_study))
-    results = run_study(values, fitted, psi_names if len(psi_names) > 1 else (), unfitted, config, candidates,
-                        Evidence(counts, values, episode_variance), stored_rows)
-
+    values = snapshot.values
     predictions, metrics, rows = [], [], []
-    for name, result in results.items():
+    for name, result in answer.results.items():
         for metric in METRICS:
             s = result.summary[metric]
             metrics.append((name, setting, metric, s.mean, s.low, s.high, s.folds))
@@ -126,23 +72,13 @@ def evaluate(
             predictions.append((p["policy_id"], name, float(value), True))
         rows.append({"representation": name, **{m: vars(result.summary[m]) for m in METRICS},
                      "oof": [float(v) for v in result.predictions[0]], "chosen": list(result.chosen),
-                     "scale": "estimate" if name in unfitted else "return"})
-    selection_config = SelectionConfig(**(selection or {}))
-    ranking = []
-    if unmeasured:
-        chosen, ranked = rank_with_intervals(values, counts, episode_variance, fitted, new, candidates, config,
-                                             selection_config)
-        ranking = ranking_entries(chosen, ranked, measured, unmeasured, values, selection_config.level)
-        predictions += [(r["policy_id"], chosen, r["predicted_return"], False) for r in ranking]
-    else:
-        chosen = ranking_representation(values, fitted, candidates, config)
+                     "scale": "estimate" if name in snapshot.estimates else "return"})
+    chosen = answer.chosen
+    ranking = ranking_entries(chosen, list(answer.ranked), measured, unmeasured, values, selection_config.level)
+    predictions += [(r["policy_id"], chosen, r["predicted_return"], False) for r in ranking]
     calibrated = None
-    if len(measured) >= max(config.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
-        # 3 repeats from one optimiser start: ~9 GP fits, about a second (30 fits with restarts took 18 s)
-        checked = calibration(fitted[chosen], Evidence(counts, values, episode_variance), config.folds,
-                              min(config.repeats, CALIBRATION_REPEATS), config.seed,
-                              GPConfig(level=selection_config.level, restarts=0, seed=config.seed,
-                                       calibrate=selection_config.calibrate))
+    if answer.calibration is not None:
+        checked = answer.calibration
         gp_name = f"GP on {chosen}"
         for metric in METRICS:
             s = checked.cv.summary[metric]
@@ -160,11 +96,25 @@ def evaluate(
     demonstrations, marked_by = demonstration_mark(evaluation.get("demonstrations"), dataset.get("demonstrations"))
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],
             "demonstrations": {"episodes": None if demonstrations is None else len(demonstrations),
-                               "source": marked_by, "scored": ACTION_MSE in unfitted},
+                               "source": marked_by, "scored": ACTION_MSE in snapshot.estimates},
             "ranking": ranking, "ranked_with": chosen, "calibration": calibrated,
             "lossy_frames": dataset.get("lossy_frames") or {},
             "answer": {"rule": config.answer, "predictor": config.predictor,
-                       "row": answer_row(config.answer, config.predictor), "pool": list(candidates)}}
+                       "row": answer_row(config.answer, config.predictor), "pool": list(snapshot.candidates)}}
+
+
+def offline_estimates(store: str, dataset: dict, features: dict[str, dict], labels: list[PsiLabel],
+                      snapshot: SettingSnapshot, gamma: float) -> dict[str, np.ndarray]:
+    """The fully offline ⟨Ψ, w⟩ of every policy per Ψ, with w fitted to the dataset's rewards."""
+    steps = read_steps(resolve_in_store(store, dataset["path"]))
+    t = transition_rows(steps["is_last"])
+    estimates = {}
+    for label in labels:
+        phi = read_matrix(resolve_in_store(store, features[label.key]["path"]), "phi")
+        cumulants = transition_features(phi[t], phi[t + 1], label.variant)
+        weights, intercept = fit_reward_weights(cumulants, steps["reward"][t])
+        estimates[label.offline_row] = offline_values(snapshot.representations[label.row], weights, intercept, gamma)
+    return estimates
 
 
 @task(name="recommend")

@@ -10,49 +10,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pi2vec_core.ranking import RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
-from pi2vec_core.baselines import action_error_representation
-from pi2vec_core.study import ACTION_MSE_FIT, ACTIONS, FQE_FIT, PsiLabel, StudyConfig, answer_pool, ranking_representation
+from pi2vec_core.ranking import RankedPolicy, SelectionConfig
+from pi2vec_core.setting import SettingSnapshot, next_in_setting, rank_setting, snapshot_of
+from pi2vec_core.study import PsiLabel, StudyConfig
 from pi2vec_core.uncertainty import pooled_episode_variance
 from storage.catalog import Catalog
-
-FQE = "FQE (OPE)"
 
 
 @dataclass(frozen=True)
 class SettingState:
-    """Everything a re-ranking needs for one run's setting, as the catalog holds it now.
+    """A run's setting as the catalog holds it now, with the settings it was ranked under.
 
-    Attributes:
-      run_id, task: the run it started from and its setting.
-      policies: dicts with policy_id and name, one per policy of the run.
-      counts: [P] episodes on record (1 for a bare measured mean, 0 unmeasured).
-      means: [P] measured return (0 where unmeasured).
-      episode_variance: pooled per-episode variance of the recorded episodes, or None.
-      representations: name -> [P, D] (Actions and every Ψ of the run).
-      candidates: the names the ranking chooses among.
-      fqe: [P] FQE estimate, or None.
-    """
+    ``snapshot``: the arrays the answer is made from (``pi2vec_core.setting``)."""
 
     run_id: str
-    task: str
-    policies: list[dict]
-    counts: np.ndarray
-    means: np.ndarray
-    episode_variance: float | None
-    representations: dict[str, np.ndarray]
-    candidates: tuple[str, ...]
-    fqe: np.ndarray | None
+    snapshot: SettingSnapshot
     study: StudyConfig
     selection: SelectionConfig
 
     @property
-    def measured(self) -> np.ndarray:
-        return self.counts > 0
+    def task(self) -> str:
+        return self.snapshot.task
 
-    def rows(self, mask: np.ndarray) -> dict[str, np.ndarray]:
-        """Every representation restricted to the policies in ``mask``."""
-        return {name: matrix[mask] for name, matrix in self.representations.items()}
+    @property
+    def policies(self) -> list[dict]:
+        """policy_id and name of every policy of the setting, in the snapshot's order."""
+        return [{"policy_id": i, "name": n} for i, n in zip(self.snapshot.policy_ids, self.snapshot.names)]
 
 
 def ranking_inputs(catalog_key: str, labels: list[str], policy_ids: list[str], study: StudyConfig,
@@ -60,6 +43,48 @@ def ranking_inputs(catalog_key: str, labels: list[str], policy_ids: list[str], s
     """What a run records so that its setting can be re-ranked later (runs.ranking_inputs)."""
     return {"catalog_key": catalog_key, "labels": labels, "policy_ids": policy_ids, "study": vars(study),
             "selection": selection}
+
+
+def read_snapshot(catalog: Catalog, task: str, catalog_key: str, policies: list[dict], labels: list[PsiLabel],
+                  answer: str, complete: bool) -> SettingSnapshot:
+    """The one reader of a setting's snapshot, for the evaluate task and for rank / next / measure.
+
+    Args:
+      policies: dicts with policy_id, name and measured_return (None = unmeasured), in snapshot order.
+      catalog_key: which D_can's Ψ and baseline rows to read.
+      labels: the Ψ wanted; one with no stored row is left out.
+      answer: the answer rule whose joins the pool needs.
+      complete: raise ValueError naming the policies when a Ψ, Actions or FQE row is stored for some
+        policies but not others (the evaluate task); else leave that representation out (a re-ranking
+        of an older run's setting). Action MSE, which older catalogs lack, is used only when every
+        policy has it.
+    """
+    ids = [p["policy_id"] for p in policies]
+    psi = catalog.psi_vectors(catalog_key, ids)
+    baselines = catalog.baseline_vectors(catalog_key, ids)
+
+    def matrix(vectors: dict[str, list[float]] | None, required: bool) -> np.ndarray | None:
+        vectors = vectors or {}
+        missing = [p["name"] for p in policies if p["policy_id"] not in vectors]
+        if required and 0 < len(missing) < len(policies):
+            raise ValueError(f"no stored representation for {missing}: rerun with --refresh to rebuild the catalog")
+        return None if missing or not ids else np.array([vectors[i] for i in ids], dtype=np.float64)
+
+    stored = {}
+    for label in sorted(labels):
+        if (label.encoder, label.variant) in psi:
+            vectors = matrix(psi[(label.encoder, label.variant)], complete)
+            if vectors is not None:
+                stored[label] = vectors
+    actions = matrix(baselines.get("actions"), complete)
+    if complete and actions is None and ids:
+        raise ValueError(f"no stored representation for {[p['name'] for p in policies]}: rerun with --refresh to "
+                         "rebuild the catalog")
+    error = matrix(baselines.get("action_mse"), False)
+    fqe = matrix(baselines.get("fqe"), complete)
+    counts, means, variance = measurement_evidence(catalog, task, policies)
+    return snapshot_of(task, ids, [p["name"] for p in policies], counts, means, variance, actions, stored, answer,
+                       None if error is None else error[:, 0], None if fqe is None else fqe[:, 0])
 
 
 def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> tuple[np.ndarray, np.ndarray, float | None]:
@@ -79,31 +104,10 @@ def load_state(catalog: Catalog, run_id: str) -> SettingState:
     ids = inputs["policy_ids"]
     by_id = {p["policy_id"]: p for p in catalog.policies(ids) if p["task"] == task}
     policies = [by_id[i] for i in ids if i in by_id and by_id[i]["status"] == "ok"]
-    ids = [p["policy_id"] for p in policies]
-    psi = catalog.psi_vectors(inputs["catalog_key"], ids)
-    baselines = catalog.baseline_vectors(inputs["catalog_key"], ids)
-    representations = {}
-    if all(i in baselines.get("actions", {}) for i in ids):
-        representations[ACTIONS] = np.array([baselines["actions"][i] for i in ids], dtype=float)
-    if ids and all(i in baselines.get("action_mse", {}) for i in ids):
-        representations[ACTION_MSE_FIT] = action_error_representation(np.array([baselines["action_mse"][i][0]
-                                                                                for i in ids]))
-    if ids and all(i in baselines.get("fqe", {}) for i in ids):
-        representations[FQE_FIT] = np.array([baselines["fqe"][i] for i in ids], dtype=float)
-    labels = [PsiLabel.parse(key) for key in inputs["labels"]]
-    for label in labels:
-        vectors = psi.get((label.encoder, label.variant), {})
-        if all(i in vectors for i in ids):
-            representations[label.row] = np.array([vectors[i] for i in ids], dtype=float)
     study = StudyConfig(**inputs["study"])
-    psi_names = tuple(label.row for label in labels if label.row in representations)
-    representations, _, candidates = answer_pool(representations, {}, psi_names, study.answer)
-    fqe = baselines.get("fqe", {})
-    counts, means, variance = measurement_evidence(catalog, task, policies)
-    return SettingState(run_id, task, [{"policy_id": p["policy_id"], "name": p["name"]} for p in policies], counts,
-                        means, variance, representations, candidates,
-                        np.array([fqe[i][0] for i in ids]) if ids and all(i in fqe for i in ids) else None,
-                        study, SelectionConfig(**inputs["selection"]))
+    snapshot = read_snapshot(catalog, task, inputs["catalog_key"], policies,
+                             [PsiLabel.parse(key) for key in inputs["labels"]], study.answer, complete=False)
+    return SettingState(run_id, snapshot, study, SelectionConfig(**inputs["selection"]))
 
 
 def ranking_entries(chosen: str, ranked: list[RankedPolicy], measured: list[dict], new: list[dict],
@@ -119,34 +123,23 @@ def ranking_entries(chosen: str, ranked: list[RankedPolicy], measured: list[dict
 
 def current_ranking(state: SettingState) -> list[dict]:
     """The unmeasured policies of the setting, best first, from the measurements on record now."""
-    measured, new = state.measured, ~state.measured
-    if new.sum() == 0:
+    snapshot = state.snapshot
+    if snapshot.measured.all():
         return []
-    if measured.sum() < 2:
-        raise ValueError(f"{int(measured.sum())} measured policies in {state.task}: measure at least 2 to rank")
-    values = state.means[measured]
-    chosen, ranked = rank_with_intervals(values, state.counts[measured], state.episode_variance,
-                                         state.rows(measured), state.rows(new), state.candidates, state.study,
-                                         state.selection)
+    chosen, ranked = rank_setting(snapshot, state.study, state.selection)
     policies = np.array(state.policies, dtype=object)
-    return ranking_entries(chosen, ranked, list(policies[measured]), list(policies[new]), values, state.selection.level)
+    return ranking_entries(chosen, list(ranked), list(policies[snapshot.measured]), list(policies[~snapshot.measured]),
+                           snapshot.values, state.selection.level)
 
 
 def current_recommendation(state: SettingState, selection: SelectionConfig | None = None) -> list[dict]:
     """The next evaluations (policy name, GP mean and std, score), on the ranking's representation; with
     the "ranking" rule, the unmeasured policies in the order ``current_ranking`` gives them first."""
     selection = selection or state.selection
-    measured = state.measured
-    name = (ranking_representation(state.means[measured], state.rows(measured), state.candidates, state.study)
-            if measured.sum() >= 2 else state.candidates[0])
-    ranked = None
-    if selection.rule == "ranking" and measured.sum() >= 2:  # else nothing is ranked yet: UCB alone
-        row = {p["policy_id"]: i for i, p in enumerate(state.policies)}
-        ranked = [row[entry["policy_id"]] for entry in current_ranking(state)]
-    picks = next_evaluations(state.representations[name], state.counts, state.means, state.episode_variance,
-                             selection, state.fqe, state.study.seed, ranked)
-    return [{"position": k, "policy_id": state.policies[r.index]["policy_id"], "name": state.policies[r.index]["name"],
-             "episodes": r.episodes, "measured_episodes": int(state.counts[r.index]), "gp_mean": r.gp_mean, "gp_std": r.gp_std,
+    name, picks = next_in_setting(state.snapshot, state.study, selection)
+    policies, counts = state.policies, state.snapshot.counts
+    return [{"position": k, "policy_id": policies[r.index]["policy_id"], "name": policies[r.index]["name"],
+             "episodes": r.episodes, "measured_episodes": int(counts[r.index]), "gp_mean": r.gp_mean, "gp_std": r.gp_std,
              "score": r.score, "rule": selection.rule, "representation": name}
             for k, r in enumerate(picks, 1)]
 

@@ -111,16 +111,17 @@ def _flat_setting(rule: str, budget: int):
     """10 policies, 4 measured with returns the GP cannot tell apart: the case where UCB used to
     re-measure a measured policy first."""
     from pi2vec_core.ranking import SelectionConfig
-    from pi2vec_core.study import ACTIONS, StudyConfig
+    from pi2vec_core.setting import snapshot_of
+    from pi2vec_core.study import StudyConfig
     from tasks.ranking import SettingState
 
     rng = np.random.default_rng(0)
     features = rng.normal(size=(10, 6))
     counts = np.array([1, 1, 1, 1, 0, 0, 0, 0, 0, 0])
     means = np.where(counts > 0, [2390.0, 2370.0, 2380.0, 2385.0, 0, 0, 0, 0, 0, 0], 0.0)
-    return SettingState("run", "task", [{"policy_id": f"p{i}", "name": f"p{i}"} for i in range(10)], counts, means,
-                        None, {ACTIONS: features}, (ACTIONS,), None, StudyConfig(folds=2),
-                        SelectionConfig(budget=budget, rule=rule))
+    ids = [f"p{i}" for i in range(10)]
+    return SettingState("run", snapshot_of("task", ids, ids, counts, means, None, features, {}, "best-joined"),
+                        StudyConfig(folds=2), SelectionConfig(budget=budget, rule=rule))
 
 
 def test_next_follows_the_ranking_first_and_spends_extra_episodes_by_ucb():
@@ -140,7 +141,8 @@ def test_next_with_fewer_than_two_measured_falls_back_to_ucb():
     from tasks.ranking import current_recommendation
 
     state = _flat_setting("ranking", budget=2)
-    one = dataclasses.replace(state, counts=np.array([1] + [0] * 9))  # nothing can be ranked yet
+    one = dataclasses.replace(state, snapshot=dataclasses.replace(state.snapshot, counts=np.array([1] + [0] * 9)))
+    # nothing can be ranked yet
     picks = current_recommendation(one)
     by_ucb = current_recommendation(one, dataclasses.replace(one.selection, rule="ucb"))
     assert [p["policy_id"] for p in picks] == [p["policy_id"] for p in by_ucb]

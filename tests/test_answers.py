@@ -193,3 +193,33 @@ def test_the_gp_answer_row_still_predicts_from_a_single_training_policy():
     result = run_study(values, {"π2vec a": np.array([[0.0], [1.0]])}, (), {},
                        StudyConfig(folds=2, repeats=1, answer="best-phi", predictor="gp"), ("π2vec a",))
     assert np.isfinite(result[answer_row("best-phi", "gp")].predictions).all()
+
+
+def test_a_setting_snapshot_gives_one_answer_its_ranking_and_next_agree():
+    """Returns linear in Actions: the answer ranks the unmeasured policies in their true order, `next`
+    (rule "ranking") recommends them in that order, and the no-fit rows are scored on their own scale."""
+    from pi2vec_core.ranking import SelectionConfig
+    from pi2vec_core.setting import answer_setting, next_in_setting, rank_setting, snapshot_of
+
+    rng = np.random.default_rng(4)
+    actions = rng.normal(size=(12, 3))
+    returns = actions @ np.array([3.0, -1.0, 0.5]) + 10.0
+    counts = np.array([1] * 9 + [0] * 3)
+    ids = [f"p{i:02d}" for i in range(12)]
+    psi = {PsiLabel("random", "phi"): np.column_stack([returns, rng.normal(size=12)])}
+    snapshot = snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions, psi,
+                           "best-with-baselines", action_error=np.exp(-returns / 10), fqe=returns + 1.0)
+    study, selection = StudyConfig(folds=3, repeats=2, predictor="ridge"), SelectionConfig(budget=3)
+    answer = answer_setting(snapshot, study, selection)
+    truth = [int(i) for i in 9 + np.argsort(-returns[9:])]
+    assert [9 + r.index for r in answer.ranked] == truth
+    assert (answer.chosen, answer.ranked) == rank_setting(snapshot, study, selection)
+    _, picks = next_in_setting(snapshot, study, selection)
+    assert [p.index for p in picks] == truth  # `next` follows the ranking
+    assert set(snapshot.estimates) == {"action MSE (no fit)", "FQE (OPE)"}
+    assert answer.results["FQE (OPE)"].summary["spearman"].mean == pytest.approx(1.0)
+    assert answer.results["action MSE (no fit)"].summary["spearman"].mean == pytest.approx(1.0)
+    assert answer.calibration is not None and answer.calibration.cv.predictions.shape == (2, 9)
+    with pytest.raises(ValueError, match="2 measured policies cannot be split into 3 folds"):
+        answer_setting(snapshot_of("task", ids, ids, np.array([1, 1] + [0] * 10), returns, None, actions, psi,
+                                   "best-joined"), study, selection)

@@ -86,3 +86,10 @@ def test_the_lstd_preset_and_the_demonstrations_mark_reach_the_pipeline():
 def test_pca_components_zero_keeps_phi_unreduced():
     assert parse_config({"features": {"pca_components": 0}}).features.pca_components is None
     assert parse_config({}).features.pca_components == 16
+
+
+def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
+    from flows.config import EvaluationConfig
+    from pi2vec_core.study import StudyConfig
+
+    assert EvaluationConfig().study == StudyConfig()

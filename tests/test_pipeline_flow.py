@@ -195,6 +195,10 @@ def test_a_run_records_what_to_evaluate_next_in_duckdb_and_as_an_artifact(store,
     artifact = Artifact.get("pi2vec-drawer-open-v3-next")  # the latest run's, like the DuckDB rows
     assert artifact is not None and all(f"| {name} |" in artifact.data for name, in latest)
     assert first["evaluation"]["calibration"]["predictions"] == ZOO * 2  # every policy held out once per repeat
+    # one reader, one answer: `pi2vec rank` re-ranks the run's setting from DuckDB exactly as the run did
+    from tasks.ranking import current_ranking, load_state
+
+    assert current_ranking(load_state(catalog, first["run_id"])) == first["evaluation"]["ranking"]
 
 
 def test_cli_measure_records_episodes_reranks_without_training_and_the_next_run_uses_them(store, first, tmp_path):

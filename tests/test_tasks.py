@@ -185,11 +185,11 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
     names = [row["representation"] for row in joined["rows"]]
     assert "π2vec answer (best-of-all)" in names and "π2vec state ⊕ Actions" in names
     state = load_state(catalog, "run-2")
-    assert state.study.answer == "best-of-all" and "π2vec Δrandom ⊕ Actions" in state.candidates
+    assert state.study.answer == "best-of-all" and "π2vec Δrandom ⊕ Actions" in state.snapshot.candidates
     text = (Path(report.fn(str(tmp_path / "reports"), "run-2", joined)) / "report.md").read_text()
     assert f"Ranking (π2vec answer (best-of-all)): {joined['ranked_with']}, chosen by inner cross-validation" in text
-    parts = [state.representations["π2vec state"], state.representations["Actions"]]
-    np.testing.assert_allclose(state.representations["π2vec state ⊕ Actions"], join_blocks(parts))
+    parts = [state.snapshot.representations["π2vec state"], state.snapshot.representations["Actions"]]
+    np.testing.assert_allclose(state.snapshot.representations["π2vec state ⊕ Actions"], join_blocks(parts))
 
     # the cross-validation folds follow the policies, not the order they were listed in
     catalog.start_run("run-3", {}, "drawer-open-v3")
