@@ -23,15 +23,16 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import Any
+from uuid import UUID
 
 from prefect import flow, get_run_logger
+from prefect.client.schemas.objects import State
 from prefect.futures import PrefectFuture
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.config import PipelineConfig, encoder_label, load_config
-from pi2vec_domains.protocol import camera_of, setting_name
-from pi2vec_domains.policies import declared_inputs, read_sidecar
-from pi2vec_domains.registry import is_expert_spec, policy_identity
+from flows.policy_files import PolicyFile, checkpoint_file, zoo_file
 from pi2vec_core.stopping import stop_on_interrupt
 from storage.catalog import Catalog
 from storage.files import ensure_store, resolve_in_store, sha256_json, store_lock
@@ -43,23 +44,57 @@ from tasks.policy import act, aggregate, record_outcomes, register_policies, tra
 from tasks.report import report
 
 
+@dataclass(frozen=True)
+class Outcome:
+    """One submitted task as it ended: its final Prefect state, and its result or the exception it
+    failed with (read once). One bad policy's failed task is an Outcome, not a stopped run."""
+
+    task: str
+    state: State
+    value: Any = None
+    error: Exception | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+    def unwrap(self) -> Any:
+        """The result; the failure raised (a stage that cannot go on without it)."""
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
 @dataclass
 class Ledger:
     """What each task did in this run: task name -> Counter of final state names (Completed, Cached, Failed)."""
 
     states: dict[str, Counter] = field(default_factory=lambda: defaultdict(Counter))
+    names: dict[UUID, str] = field(default_factory=dict)
 
-    def settle(self, futures: dict) -> dict:
-        """Wait for ``futures`` (key -> future); return key -> result, or the exception of a failed one."""
+    def submit(self, task, results_store: str, refresh: bool, /, **kwargs) -> PrefectFuture:
+        """Submit a cached task whose results live in ``results_store``."""
+        return self._named(in_store(task, results_store).with_options(refresh_cache=refresh).submit(**kwargs), task)
+
+    def submit_uncached(self, task, /, **kwargs) -> PrefectFuture:
+        """Submit a task that runs every time (catalog writes, verification, evaluation)."""
+        return self._named(task.submit(**kwargs), task)
+
+    def _named(self, future: PrefectFuture, task) -> PrefectFuture:
+        self.names[future.task_run_id] = task.name
+        return future
+
+    def settle(self, futures: dict) -> dict[Any, Outcome]:
+        """Wait for ``futures`` (key -> future); key -> its Outcome."""
         out = {}
         for key, future in futures.items():
             future.wait()
-            state = future.state
-            self.states[_task_name(future)][state.name] += 1
+            name = self.names.get(future.task_run_id, future.task_run_id.hex)
+            self.states[name][future.state.name] += 1
             try:
-                out[key] = future.result()
+                out[key] = Outcome(name, future.state, future.result())
             except Exception as error:  # one bad policy must not stop the others
-                out[key] = error
+                out[key] = Outcome(name, future.state, error=error)
         return out
 
     def summary(self) -> dict[str, dict[str, int]]:
@@ -68,24 +103,6 @@ class Ledger:
     def merge(self, other: dict[str, dict[str, int]]) -> None:
         for name, counts in other.items():
             self.states[name].update(counts)
-
-
-def _task_name(future: PrefectFuture) -> str:
-    return getattr(future, "_task_name", None) or future.task_run_id.hex
-
-
-def submit(ledger: Ledger, task, results_store: str, refresh: bool, /, **kwargs) -> PrefectFuture:
-    """Submit a cached task whose results live in ``results_store``."""
-    future = in_store(task, results_store).with_options(refresh_cache=refresh).submit(**kwargs)
-    future._task_name = task.name
-    return future
-
-
-def submit_uncached(task, /, **kwargs) -> PrefectFuture:
-    """Submit a task that runs every time (catalog writes, verification, evaluation)."""
-    future = task.submit(**kwargs)
-    future._task_name = task.name
-    return future
 
 
 def new_run_id() -> str:
@@ -117,71 +134,24 @@ def domain_stage(store: str, config: PipelineConfig, refresh: bool, declared: di
     each with the setting it is ranked in (``declared``: policy_id -> returns from a returns CSV)."""
     ledger = Ledger()
     if config.imported is not None:
-        futures = {"dataset": submit_uncached(open_imported, store=store, name=config.imported,
+        futures = {"dataset": ledger.submit_uncached(open_imported, store=store, name=config.imported,
                                               cameras=list(config.dataset.cameras))}
     else:
-        futures = {"dataset": submit(ledger, collect_dataset, store, refresh, store=store,
+        futures = {"dataset": ledger.submit(collect_dataset, store, refresh, store=store,
                                      dataset=config.dataset.to_dict())}
         if config.zoo is not None:
-            futures["zoo"] = submit(ledger, build_zoo, store, refresh, store=store, zoo=config.zoo.to_dict())
-    results = ledger.settle(futures)
-    for key, value in results.items():
-        if isinstance(value, Exception):
-            raise value
+            futures["zoo"] = ledger.submit(build_zoo, store, refresh, store=store, zoo=config.zoo.to_dict())
+    results = {key: outcome.unwrap() for key, outcome in ledger.settle(futures).items()}
     dataset = {**results["dataset"], "path": str(resolve_in_store(store, results["dataset"]["path"]))}
     if config.imported is None:
-        checked = ledger.settle({"verify": submit_uncached(verify, dataset_path=dataset["path"])})["verify"]
-        if isinstance(checked, Exception):
-            raise checked
-    members = [{**m, "reference": located_reference(store, m["reference"]), "kind": m["metadata"].get("kind", "zoo"),
-                "measure": True, "setting": config.setting} for m in results.get("zoo", [])]
-    for checkpoint in config.checkpoints:
-        members.append(checkpoint_member(checkpoint, config.setting, declared))
-    return dataset, members, ledger.summary()
-
-
-def located_reference(store: str, reference: str) -> str:
-    """A zoo member's reference as the zoo task records it (store-relative) made a path here; specs as they are."""
-    return reference if is_expert_spec(reference) else str(resolve_in_store(store, reference))
-
-
-def checkpoint_member(checkpoint: str, base_setting: str, declared: dict[str, list[float]]) -> dict:
-    """A checkpoint as a policy of the run: its sidecar, the setting of the cameras it declares, its
-    declared returns. A bad sidecar is kept as the policy's error (it fails alone, later)."""
-    is_spec = is_expert_spec(checkpoint)
-    metadata, cameras, inputs_key = {}, (), ""
-    try:
-        if not is_spec:
-            metadata = read_sidecar(checkpoint)
-            declared_shapes = declared_inputs(metadata, str(Path(checkpoint).with_suffix(".json")))
-            if declared_shapes:
-                cameras = tuple(sorted(c for c in map(camera_of, declared_shapes[0]) if c))
-                inputs_key = sha256_json([metadata["inputs"], metadata.get("image_range")])
-    except ValueError as error:
-        metadata = {"sidecar_error": str(error)}
-    with contextlib.suppress(FileNotFoundError, ValueError):
-        returns = declared.get(policy_identity(checkpoint))
-        if returns:
-            metadata = {**metadata, "declared_returns": returns}
-    return {"name": checkpoint if is_spec else Path(checkpoint).stem, "reference": checkpoint, "metadata": metadata,
-            "kind": "checkpoint", "measure": False, "setting": setting_name(base_setting, cameras),
-            "inputs_key": inputs_key}
-
-
-def known_measurement(policy: dict, measured: dict | None) -> dict | None:
-    """A policy's measurement: its rollouts, else the returns declared in a CSV, else its sidecar's mean."""
-    if measured is not None:
-        return measured
-    returns = policy["metadata"].get("declared_returns")
-    if returns:
-        return {"mean_return": sum(returns) / len(returns), "episode_returns": returns, "source": "declared"}
-    if "measured_return" in policy["metadata"]:
-        return {"mean_return": float(policy["metadata"]["measured_return"])}
-    return None
+        ledger.settle({"verify": ledger.submit_uncached(verify, dataset_path=dataset["path"])})["verify"].unwrap()
+    files = [zoo_file(store, member, config.setting) for member in results.get("zoo", [])]
+    files += [checkpoint_file(checkpoint, config.setting, declared) for checkpoint in config.checkpoints]
+    return dataset, files, ledger.summary()
 
 
 @flow(name="policies", validate_parameters=False)
-def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: list[dict], refresh: bool,
+def policies_stage(store: str, config: PipelineConfig, dataset: dict, files: list[PolicyFile], refresh: bool,
                    ) -> tuple:
     """Measure the zoo's returns, act on the dataset, register every policy; report failures per policy.
 
@@ -189,85 +159,77 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, members: l
     that file alone, kept on its registered row: while another file with the same bytes works, the
     policy is ranked through that one and no failed row is written for the bytes."""
     ledger = Ledger()
-    candidates, failures = [], {}
-    for member in members:
-        try:
-            policy_id = policy_identity(member["reference"])
-        except (FileNotFoundError, ValueError) as error:
-            failures[member["name"]] = str(error)
-            continue
-        candidates.append({**member, "policy_id": policy_id, "task": member["setting"]})
+    failures = {f.name: f.error for f in files if not f.readable}
+    candidates = [f for f in files if f.readable]
     gt = config.ground_truth
     measures = {
-        p["policy_id"]: submit(ledger, measure_return, store, refresh, reference=p["reference"], policy_id=p["policy_id"],
-                               env_task=config.zoo.task, episodes=gt.episodes, seed=gt.seed,
-                               max_episode_steps=gt.max_episode_steps)
-        for p in candidates if p["measure"]
+        f.policy_id: ledger.submit(measure_return, store, refresh, reference=f.reference, policy_id=f.policy_id,
+                                   env_task=config.zoo.task, episodes=gt.episodes, seed=gt.seed,
+                                   max_episode_steps=gt.max_episode_steps)
+        for f in candidates if f.measure
     }
     actions = {  # per file: two copies of the same bytes may declare different inputs
-        p["reference"]: submit(ledger, act, store, refresh, store=store, reference=p["reference"], policy_id=p["policy_id"],
-                               dataset_path=dataset["path"], dataset_sha=dataset["sha"], inputs_key=p.get("inputs_key", ""))
-        for p in candidates if not p["metadata"].get("sidecar_error")
+        f.reference: ledger.submit(act, store, refresh, store=store, reference=f.reference, policy_id=f.policy_id,
+                                   dataset_path=dataset["path"], dataset_sha=dataset["sha"], inputs_key=f.inputs_key)
+        for f in candidates if f.error is None
     }
     measured, acted = ledger.settle(measures), ledger.settle(actions)
-    copies: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for policy in candidates:
-        copies[(policy["policy_id"], policy["task"])].append(policy)
-    errors = {p["reference"]: member_error(p, acted, measured) for p in candidates}
+    copies: dict[tuple[str, str], list[PolicyFile]] = defaultdict(list)
+    for file in candidates:
+        copies[(file.policy_id, file.task)].append(file)
+    errors = {f.reference: file_error(f, acted, measured) for f in candidates}
     ranked_as = {}  # policy_id -> a file of those bytes that works, in whichever setting
-    for policy in candidates:
-        if errors[policy["reference"]] is None:
-            ranked_as.setdefault(policy["policy_id"], policy["name"])
+    for file in candidates:
+        if errors[file.reference] is None:
+            ranked_as.setdefault(file.policy_id, file.name)
     policies, ready, outcomes, file_errors = [], [], [], {}
-    for (pid, setting), files in copies.items():
-        good = [p for p in files if errors[p["reference"]] is None]
-        for policy in files:
-            error = errors[policy["reference"]]
-            if policy["kind"] == "checkpoint":
-                file_errors[policy["reference"]] = error
+    for (pid, setting), same_bytes in copies.items():
+        good = [f for f in same_bytes if errors[f.reference] is None]
+        for file in same_bytes:
+            error = errors[file.reference]
+            if file.kind == "checkpoint":
+                file_errors[file.reference] = error
             if error is not None:
                 alone = f" (this file only: {ranked_as[pid]}, the same bytes, is ranked)" if pid in ranked_as else ""
-                failures[policy["name"]] = error + alone
+                failures[file.name] = error + alone
         if not good and pid in ranked_as:
             continue  # only these files failed, not the policy: no failed row for its bytes
-        chosen = good[0] if good else files[0]
-        policies.append(chosen)
-        measurement = known_measurement(chosen, None if isinstance(measured.get(pid), Exception) else measured.get(pid))
-        outcomes.append({"policy_id": pid, "task": setting, "measurement": measurement,
-                         "error": None if good else errors[chosen["reference"]]})
+        chosen = good[0] if good else same_bytes[0]
+        policies.append(chosen.catalog_row())
+        rolled_out = measured.get(pid)
+        outcomes.append({"policy_id": pid, "task": setting,
+                         "measurement": chosen.known_measurement(rolled_out.value if rolled_out is not None else None),
+                         "error": None if good else errors[chosen.reference]})
         if good:
             ready.append(chosen)
-    registered = ledger.settle({"register": submit_uncached(register_policies, store=store, policies=policies)})
-    if isinstance(registered["register"], Exception):
-        raise registered["register"]
-    recorded = ledger.settle({"record": submit_uncached(record_outcomes, store=store, outcomes=outcomes,
-                                                        file_errors=file_errors)})["record"]
-    if isinstance(recorded, Exception):
-        raise recorded
-    for policy in ready:  # the catalog's value: episodes recorded with `pi2vec measure` count too
-        policy["measured_return"] = recorded[policy["task"]].get(policy["policy_id"])
-    return ready, {p["policy_id"]: acted[p["reference"]] for p in ready}, failures, ledger.summary()
+    ledger.settle({"register": ledger.submit_uncached(register_policies, store=store, policies=policies)})[
+        "register"].unwrap()
+    recorded = ledger.settle({"record": ledger.submit_uncached(record_outcomes, store=store, outcomes=outcomes,
+                                                               file_errors=file_errors)})["record"].unwrap()
+    # the catalog's value: episodes recorded with `pi2vec measure` count too
+    ready = [f.with_measured_return(recorded[f.task].get(f.policy_id)) for f in ready]
+    return ready, {f.policy_id: acted[f.reference].value for f in ready}, failures, ledger.summary()
 
 
-def member_error(member: dict, acted: dict, measured: dict) -> str | None:
-    """What failed for one file of a policy: its sidecar, acting on the dataset, or its rollouts."""
-    if member["metadata"].get("sidecar_error"):
-        return member["metadata"]["sidecar_error"]
-    for result in (acted.get(member["reference"]), measured.get(member["policy_id"])):
-        if isinstance(result, Exception):
-            return str(result)
+def file_error(file: PolicyFile, acted: dict[str, Outcome], measured: dict[str, Outcome]) -> str | None:
+    """What failed for one file of a policy: the file itself, acting on the dataset, or its rollouts."""
+    if file.error is not None:
+        return file.error
+    for outcome in (acted.get(file.reference), measured.get(file.policy_id)):
+        if outcome is not None and not outcome.ok:
+            return str(outcome.error)
     return None
 
 
-def rankable_settings(policies: list[dict], folds: int) -> tuple[dict[str, list[dict]], dict[str, str]]:
+def rankable_settings(policies: list[PolicyFile], folds: int) -> tuple[dict[str, list[PolicyFile]], dict[str, str]]:
     """Policies grouped by setting, keeping the settings with enough measured policies to cross-validate;
     and a message for each setting left out."""
-    groups: dict[str, list[dict]] = defaultdict(list)
+    groups: dict[str, list[PolicyFile]] = defaultdict(list)
     for policy in policies:
-        groups[policy["task"]].append(policy)
+        groups[policy.task].append(policy)
     kept, left_out = {}, {}
     for setting, group in groups.items():
-        count = sum(p["measured_return"] is not None for p in group)
+        count = sum(p.measured_return is not None for p in group)
         if count < folds:
             left_out[f"setting {setting}"] = (
                 f"{count} measured of {len(group)} policies, and evaluation.folds = {folds} needs at least {folds}: "
@@ -286,114 +248,113 @@ def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: b
     for encoder in config.encoders:
         label = encoder_label(encoder)
         for view in ((STATE_VIEW,) if encoder.name == "state" else dataset["cameras"]):
-            views[(label, view)] = submit(ledger, encode_view, store, refresh, store=store, dataset_path=dataset["path"],
+            views[(label, view)] = ledger.submit(encode_view, store, refresh, store=store, dataset_path=dataset["path"],
                                           dataset_sha=dataset["sha"], encoder=encoder.to_dict(), view=view)
     encoded = ledger.settle(views)
     failures = {}
-    for (label, view), value in encoded.items():
-        if isinstance(value, Exception):
-            failures[f"encoder {label}"] = f"{view}: {value}"
+    for (label, view), outcome in encoded.items():
+        if not outcome.ok:
+            failures[f"encoder {label}"] = f"{view}: {outcome.error}"
     usable = [e for e in config.encoders if f"encoder {encoder_label(e)}" not in failures]
     prepared = {
-        encoder_label(e): submit(ledger, prepare_features, store, refresh, store=store, dataset_key=dataset["key"],
+        encoder_label(e): ledger.submit(prepare_features, store, refresh, store=store, dataset_key=dataset["key"],
                                  encoder=e.to_dict(),
-                                 views=[v for (label, _), v in encoded.items() if label == encoder_label(e)],
+                                 views=[v.value for (label, _), v in encoded.items() if label == encoder_label(e)],
                                  pca_components=config.features.pca_components)
         for e in usable
     }
     ready = {}
-    for label, value in ledger.settle(prepared).items():
-        if isinstance(value, Exception):
-            failures[f"encoder {label}"] = str(value)
+    for label, outcome in ledger.settle(prepared).items():
+        if outcome.ok:
+            ready[label] = outcome.value
         else:
-            ready[label] = value
+            failures[f"encoder {label}"] = str(outcome.error)
     if not ready:
         raise RuntimeError(f"every encoder failed: {failures}")
     return ready, failures, ledger.summary()
 
 
 @flow(name="training", validate_parameters=False)
-def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[dict], actions: dict[str, dict],
+def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[PolicyFile], actions: dict[str, dict],
                    features: dict[str, dict], refresh: bool) -> tuple:
     """ψ for every (policy, encoder, variant) and FQE per policy, bounded by the task runner's workers."""
     ledger = Ledger()
     successor, canonical = config.successor.to_dict(), config.evaluation.canonical
     psi_futures, fqe_futures = {}, {}
     for policy in policies:
-        pid = policy["policy_id"]
+        pid = policy.policy_id
         for label, phi in features.items():
             for variant in config.features.variants:
-                psi_futures[(pid, f"{label}/{variant}")] = submit(
-                    ledger, train_psi, store, refresh, store=store, policy_id=pid, dataset_path=dataset["path"],
+                psi_futures[(pid, f"{label}/{variant}")] = ledger.submit(
+                    train_psi, store, refresh, store=store, policy_id=pid, dataset_path=dataset["path"],
                     dataset_sha=dataset["sha"], features=phi, actions=actions[pid], variant=variant,
                     successor=successor, canonical=canonical)
         if config.evaluation.fqe:
-            fqe_futures[pid] = submit(ledger, train_fqe, store, refresh, store=store, policy_id=pid,
+            fqe_futures[pid] = ledger.submit(train_fqe, store, refresh, store=store, policy_id=pid,
                                       dataset_path=dataset["path"], dataset_sha=dataset["sha"], actions=actions[pid],
                                       successor=successor, canonical=canonical)
     trained, fqe = ledger.settle(psi_futures), ledger.settle(fqe_futures)
     out = {}
     for policy in policies:
-        pid = policy["policy_id"]
-        errors = [v for (p, _), v in trained.items() if p == pid and isinstance(v, Exception)]
-        if isinstance(fqe.get(pid), Exception):
-            errors.append(fqe[pid])
-        out[pid] = {"psi": {label: v for (p, label), v in trained.items() if p == pid and not isinstance(v, Exception)},
-                    "fqe": fqe.get(pid) if not isinstance(fqe.get(pid), Exception) else None,
+        pid = policy.policy_id
+        mine = [o for (p, _), o in trained.items() if p == pid] + ([fqe[pid]] if pid in fqe else [])
+        errors = [o.error for o in mine if not o.ok]
+        out[pid] = {"psi": {label: o.value for (p, label), o in trained.items() if p == pid and o.ok},
+                    "fqe": fqe[pid].value if pid in fqe else None,
                     "error": str(errors[0]) if errors else None}
     return out, ledger.summary()
 
 
 @flow(name="catalog", validate_parameters=False)
-def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[dict], actions: dict[str, dict],
+def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[PolicyFile], actions: dict[str, dict],
                   trained: dict[str, dict]) -> dict:
     """Ψ, Actions and FQE rows of this run's D_can into DuckDB (every run: the catalog is the truth)."""
     ledger = Ledger()
-    branches = [{"policy_id": p["policy_id"], "actions": actions[p["policy_id"]], "psi": trained[p["policy_id"]]["psi"],
-                 "fqe": trained[p["policy_id"]]["fqe"]} for p in policies]
-    future = submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset["key"]),
+    branches = [{"policy_id": p.policy_id, "actions": actions[p.policy_id], "psi": trained[p.policy_id]["psi"],
+                 "fqe": trained[p.policy_id]["fqe"]} for p in policies]
+    future = ledger.submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset["key"]),
                              dataset_path=dataset["path"], canonical=config.evaluation.canonical, branches=branches,
                              demonstrations=config.evaluation.demonstration_episodes(dataset)[0])
-    written = ledger.settle({"aggregate": future})["aggregate"]
-    if isinstance(written, Exception):
-        raise written
+    ledger.settle({"aggregate": future})["aggregate"].unwrap()
     return ledger.summary()
 
 
 @flow(name="evaluation", validate_parameters=False)
 def evaluation_stage(store: str, runs: dict[str, str], config: PipelineConfig, dataset: dict,
-                     groups: dict[str, list[dict]], features: dict[str, dict]) -> tuple:
+                     groups: dict[str, list[PolicyFile]], features: dict[str, dict]) -> tuple:
     """Per setting (``runs``: setting -> its run id; ``groups``: setting -> its policies): metrics, the
-    ranking with intervals, what to evaluate next. Returns setting -> result, or the setting's exception."""
+    ranking with intervals, what to evaluate next. Returns setting -> the Outcome of its evaluation
+    (its result with the recommendation), or of the recommendation where only that failed."""
     ledger = Ledger()
     labels = {f"{label}/{variant}": phi for label, phi in features.items() for variant in config.features.variants}
     futures = {
-        setting: submit_uncached(
+        setting: ledger.submit_uncached(
             evaluate, store=store, run_id=runs[setting], setting=setting, dataset=dataset,
             catalog_key=config.evaluation.catalog_key(dataset["key"]),
-            policies=[{"policy_id": p["policy_id"], "name": p["name"], "measured_return": p["measured_return"]}
+            policies=[{"policy_id": p.policy_id, "name": p.name, "measured_return": p.measured_return}
                       for p in group],
             features=labels, evaluation=vars(config.evaluation), gamma=config.successor.gamma,
             selection=config.selection.to_dict())
         for setting, group in groups.items()}
     results = ledger.settle(futures)
-    evaluated = {s: r for s, r in results.items() if not isinstance(r, Exception)}
-    recommended = ledger.settle({s: submit_uncached(recommend, store=store, run_id=runs[s]) for s in evaluated})
+    recommended = ledger.settle({s: ledger.submit_uncached(recommend, store=store, run_id=runs[s])
+                                 for s, outcome in results.items() if outcome.ok})
     out = {}
-    for setting, result in results.items():
+    for setting, outcome in results.items():
         recommendation = recommended.get(setting)
-        if isinstance(result, Exception) or isinstance(recommendation, Exception):
-            out[setting] = result if isinstance(result, Exception) else recommendation
-        else:
-            out[setting] = {**result, "recommendation": recommendation}
+        if outcome.ok and not recommendation.ok:
+            outcome = recommendation
+        elif outcome.ok:
+            outcome = dataclasses.replace(outcome, value={**outcome.value, "recommendation": recommendation.value})
+        out[setting] = outcome
     return out, ledger.summary()
 
 
 @flow(name="report", validate_parameters=False)
 def report_stage(reports_root: str, runs: dict[str, str], evaluations: dict[str, dict], failures: dict[str, str]) -> tuple:
-    """One report per evaluated setting (reports/<run id>/); setting -> directory, or its exception."""
+    """One report per evaluated setting (reports/<run id>/); setting -> the Outcome (its directory)."""
     ledger = Ledger()
-    futures = {setting: submit_uncached(report, reports_root=reports_root, run_id=runs[setting],
+    futures = {setting: ledger.submit_uncached(report, reports_root=reports_root, run_id=runs[setting],
                                         evaluation={**evaluation, "failures": failures})
                for setting, evaluation in evaluations.items()}
     return ledger.settle(futures), ledger.summary()
@@ -479,10 +440,10 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
         ledger.merge(states)
         for setting, group in groups.items():
             for policy in list(group):
-                error = trained[policy["policy_id"]]["error"]
+                error = trained[policy.policy_id]["error"]
                 if error is not None:
-                    failures[policy["name"]] = error
-                    catalog.mark_failed(policy["policy_id"], setting, error)
+                    failures[policy.name] = error
+                    catalog.mark_failed(policy.policy_id, setting, error)
                     group.remove(policy)
         policies = [p for group in groups.values() for p in group]
         with clock("catalog"):
@@ -491,22 +452,22 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
             results, states = evaluation_stage(store, runs, config, dataset, groups, features)
         ledger.merge(states)
         order = sorted(results, key=lambda s: (s != primary, s))  # the primary setting first
-        evaluations = {s: results[s] for s in order if not isinstance(results[s], Exception)}
-        for setting, result in results.items():
-            if isinstance(result, Exception):
-                failures[f"setting {setting}"] = str(result)
+        evaluations = {s: results[s].value for s in order if results[s].ok}
+        for setting, outcome in results.items():
+            if not outcome.ok:
+                failures[f"setting {setting}"] = str(outcome.error)
         if not evaluations:
-            raise next(iter(results.values()))
+            next(iter(results.values())).unwrap()
         with clock("report"):
             written, states = report_stage(reports_root, runs, evaluations, failures)
         ledger.merge(states)
-        for setting, directory in written.items():
-            if isinstance(directory, Exception):
-                failures[f"report of setting {setting}"] = str(directory)
+        for setting, outcome in written.items():
+            if outcome.ok:
+                directories[setting] = outcome.value
             else:
-                directories[setting] = directory
+                failures[f"report of setting {setting}"] = str(outcome.error)
         if not directories:
-            raise next(iter(written.values()))
+            next(iter(written.values())).unwrap()
     except KeyboardInterrupt:  # Ctrl-C: not the run's fault; what finished is cached
         for sub_run in runs.values():
             catalog.finish_run(sub_run, "interrupted", None, ledger.summary(), clock.seconds)

@@ -207,10 +207,11 @@ def test_a_minari_dataset_and_checkpoints_listed_in_the_config(tmp_path):
 
 def test_settings_with_too_few_measured_policies_are_left_out_alone():
     from flows.pipeline import rankable_settings
+    from flows.policy_files import PolicyFile
 
-    policies = [{"task": "robot", "measured_return": 1.0}, {"task": "robot", "measured_return": 2.0},
-                {"task": "robot", "measured_return": None}, {"task": "robot@wrist", "measured_return": 3.0},
-                {"task": "robot@wrist", "measured_return": None}]
+    policies = [PolicyFile(f"p{i}", f"p{i}.pt", "checkpoint", False, setting, measured_return=value)
+                for i, (setting, value) in enumerate([("robot", 1.0), ("robot", 2.0), ("robot", None),
+                                                      ("robot@wrist", 3.0), ("robot@wrist", None)])]
     kept, left_out = rankable_settings(policies, folds=2)
     assert list(kept) == ["robot"] and len(kept["robot"]) == 3
     assert "1 measured of 2 policies, and evaluation.folds = 2 needs at least 2" in left_out["setting robot@wrist"]

@@ -178,3 +178,24 @@ def test_a_truncated_pt2_is_rejected(tmp_path):
     path.write_bytes(path.read_bytes()[:200])
     with pytest.raises(PolicyLoadError, match="is not a readable torch.export program"):
         load_policy(path, probe=camera_batch())
+
+
+def test_a_policy_file_record_is_worked_out_once_from_the_checkpoint_and_its_sidecar(tmp_path):
+    """Identity, setting, inputs key, declared returns and the file's own fault, in one record."""
+    from flows.policy_files import checkpoint_file
+    from pi2vec_domains.registry import policy_identity
+
+    camera = save_camera_policy(tmp_path / "cam.pt2", seed=0, sidecar={"measured_return": 7.0})
+    identity = policy_identity(camera)
+    record = checkpoint_file(str(camera), "robot", {identity: [1.0, 3.0]})
+    assert (record.name, record.policy_id, record.setting, record.kind) == ("cam", identity, "robot@corner", "checkpoint")
+    assert record.inputs_key and record.error is None and record.declared_returns == (1.0, 3.0)
+    assert record.known_measurement(None)["mean_return"] == 2.0  # declared returns before the sidecar's mean
+    assert record.known_measurement({"mean_return": 5.0}) == {"mean_return": 5.0}  # rollouts first
+    assert checkpoint_file(str(camera), "robot", {}).known_measurement(None) == {"mean_return": 7.0}
+
+    camera.with_suffix(".json").write_text("{not json")
+    broken = checkpoint_file(str(camera), "robot", {})
+    assert broken.readable and "is not valid JSON" in broken.error  # registered, fails alone
+    missing = checkpoint_file(str(tmp_path / "absent.pt"), "robot", {})
+    assert not missing.readable and "absent.pt" in missing.error
