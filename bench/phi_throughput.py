@@ -23,6 +23,7 @@ from pi2vec_domains.registry import DatasetConfig, collected_domain  # noqa: E40
 from pi2vec_core.encoders import EncoderConfig, build_encoder  # noqa: E402
 from storage.dataset_writer import write_collected_dataset  # noqa: E402
 from storage.datasets import iter_image_batches  # noqa: E402
+from tasks.data import dataset_ref  # noqa: E402
 from tasks.features import encode_view  # noqa: E402
 
 CASES = (  # (encoder, dataset resolution)
@@ -48,9 +49,10 @@ def main() -> None:
         for encoder, resolution in CASES:
             if resolution not in datasets:
                 config = DatasetConfig(("assembly-v3",), args.episodes, 60, ("corner",), resolution, 0.3, 0)
-                datasets[resolution] = str(write_collected_dataset(store, config.key, config.to_dict(),
-                                                                   collected_domain(config)))
-            path = datasets[resolution]
+                datasets[resolution] = dataset_ref(write_collected_dataset(store, config.key, config.to_dict(),
+                                                                           collected_domain(config)), ["corner"])
+            dataset = datasets[resolution]
+            path = dataset.path
             encoder = {**encoder, "num_threads": args.threads, "device": args.device}
             config = EncoderConfig(**encoder)
             model = build_encoder(config)
@@ -60,7 +62,7 @@ def main() -> None:
             torch.set_num_threads(args.threads)
             for _ in range(args.rounds):
                 started = time.perf_counter()
-                encode_view.fn(store=store, dataset_path=path, dataset_sha="uncached", encoder=config.to_dict(), view="corner")
+                encode_view.fn(store=store, dataset=dataset, encoder=config.to_dict(), view="corner")
                 sync()
                 stage += time.perf_counter() - started
                 started = time.perf_counter()

@@ -28,6 +28,7 @@ from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.study import StudyConfig, check_answer
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
+from tasks.records import DatasetRef
 
 
 @dataclass(frozen=True)
@@ -133,9 +134,9 @@ class EvaluationConfig:
         """How D_can is drawn, as the training and aggregation tasks take it."""
         return {"seed": self.canonical_seed, "first_state_only": self.canonical_states == "first"}
 
-    def demonstration_episodes(self, dataset: dict) -> tuple[list[int] | None, str]:
-        """(episodes, where the mark came from) for the action-MSE baseline on ``dataset`` (its record)."""
-        return demonstration_mark(self.demonstrations, dataset.get("demonstrations"))
+    def demonstration_episodes(self, dataset: DatasetRef) -> tuple[list[int] | None, str]:
+        """(episodes, where the mark came from) for the action-MSE baseline on ``dataset``."""
+        return demonstration_mark(self.demonstrations, dataset.demonstrations)
 
     def catalog_key(self, dataset_key: str) -> str:
         """Key of this D_can's Ψ/baseline rows: a store may hold several D_can of one dataset."""

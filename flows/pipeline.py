@@ -32,15 +32,16 @@ from prefect.futures import PrefectFuture
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.config import PipelineConfig, encoder_label, load_config
-from flows.policy_files import PolicyFile, checkpoint_file, zoo_file
+from flows.policy_files import checkpoint_file, zoo_file
 from pi2vec_core.stopping import stop_on_interrupt
 from storage.catalog import Catalog
-from storage.files import ensure_store, resolve_in_store, sha256_json, store_lock
+from storage.files import ensure_store, sha256_json, store_lock
 from tasks.common import in_store
 from tasks.data import build_zoo, collect_dataset, measure_return, open_imported, verify
 from tasks.evaluate import evaluate, recommend
 from tasks.features import STATE_VIEW, encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
+from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile
 from tasks.report import report
 
 
@@ -142,16 +143,16 @@ def domain_stage(store: str, config: PipelineConfig, refresh: bool, declared: di
         if config.zoo is not None:
             futures["zoo"] = ledger.submit(build_zoo, store, refresh, store=store, zoo=config.zoo.to_dict())
     results = {key: outcome.unwrap() for key, outcome in ledger.settle(futures).items()}
-    dataset = {**results["dataset"], "path": str(resolve_in_store(store, results["dataset"]["path"]))}
+    dataset = results["dataset"].located(store)
     if config.imported is None:
-        ledger.settle({"verify": ledger.submit_uncached(verify, dataset_path=dataset["path"])})["verify"].unwrap()
+        ledger.settle({"verify": ledger.submit_uncached(verify, dataset_path=dataset.path)})["verify"].unwrap()
     files = [zoo_file(store, member, config.setting) for member in results.get("zoo", [])]
     files += [checkpoint_file(checkpoint, config.setting, declared) for checkpoint in config.checkpoints]
     return dataset, files, ledger.summary()
 
 
 @flow(name="policies", validate_parameters=False)
-def policies_stage(store: str, config: PipelineConfig, dataset: dict, files: list[PolicyFile], refresh: bool,
+def policies_stage(store: str, config: PipelineConfig, dataset: DatasetRef, files: list[PolicyFile], refresh: bool,
                    ) -> tuple:
     """Measure the zoo's returns, act on the dataset, register every policy; report failures per policy.
 
@@ -169,8 +170,7 @@ def policies_stage(store: str, config: PipelineConfig, dataset: dict, files: lis
         for f in candidates if f.measure
     }
     actions = {  # per file: two copies of the same bytes may declare different inputs
-        f.reference: ledger.submit(act, store, refresh, store=store, reference=f.reference, policy_id=f.policy_id,
-                                   dataset_path=dataset["path"], dataset_sha=dataset["sha"], inputs_key=f.inputs_key)
+        f.reference: ledger.submit(act, store, refresh, store=store, policy=f, dataset=dataset)
         for f in candidates if f.error is None
     }
     measured, acted = ledger.settle(measures), ledger.settle(actions)
@@ -241,15 +241,15 @@ def rankable_settings(policies: list[PolicyFile], folds: int) -> tuple[dict[str,
 
 
 @flow(name="features", validate_parameters=False)
-def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: bool) -> tuple:
+def features_stage(store: str, config: PipelineConfig, dataset: DatasetRef, refresh: bool) -> tuple:
     """label -> reduced φ file; one encode task per (encoder, view)."""
     ledger = Ledger()
     views = {}
     for encoder in config.encoders:
         label = encoder_label(encoder)
-        for view in ((STATE_VIEW,) if encoder.name == "state" else dataset["cameras"]):
-            views[(label, view)] = ledger.submit(encode_view, store, refresh, store=store, dataset_path=dataset["path"],
-                                          dataset_sha=dataset["sha"], encoder=encoder.to_dict(), view=view)
+        for view in ((STATE_VIEW,) if encoder.name == "state" else dataset.cameras):
+            views[(label, view)] = ledger.submit(encode_view, store, refresh, store=store, dataset=dataset,
+                                                 encoder=encoder.to_dict(), view=view)
     encoded = ledger.settle(views)
     failures = {}
     for (label, view), outcome in encoded.items():
@@ -257,7 +257,7 @@ def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: b
             failures[f"encoder {label}"] = f"{view}: {outcome.error}"
     usable = [e for e in config.encoders if f"encoder {encoder_label(e)}" not in failures]
     prepared = {
-        encoder_label(e): ledger.submit(prepare_features, store, refresh, store=store, dataset_key=dataset["key"],
+        encoder_label(e): ledger.submit(prepare_features, store, refresh, store=store, dataset_key=dataset.key,
                                  encoder=e.to_dict(),
                                  views=[v.value for (label, _), v in encoded.items() if label == encoder_label(e)],
                                  pca_components=config.features.pca_components)
@@ -275,8 +275,8 @@ def features_stage(store: str, config: PipelineConfig, dataset: dict, refresh: b
 
 
 @flow(name="training", validate_parameters=False)
-def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[PolicyFile], actions: dict[str, dict],
-                   features: dict[str, dict], refresh: bool) -> tuple:
+def training_stage(store: str, config: PipelineConfig, dataset: DatasetRef, policies: list[PolicyFile],
+                   actions: dict[str, ActionsRef], features: dict[str, FeaturesRef], refresh: bool) -> tuple:
     """ψ for every (policy, encoder, variant) and FQE per policy, bounded by the task runner's workers."""
     ledger = Ledger()
     successor, canonical = config.successor.to_dict(), config.evaluation.canonical
@@ -286,42 +286,38 @@ def training_stage(store: str, config: PipelineConfig, dataset: dict, policies: 
         for label, phi in features.items():
             for variant in config.features.variants:
                 psi_futures[(pid, f"{label}/{variant}")] = ledger.submit(
-                    train_psi, store, refresh, store=store, policy_id=pid, dataset_path=dataset["path"],
-                    dataset_sha=dataset["sha"], features=phi, actions=actions[pid], variant=variant,
-                    successor=successor, canonical=canonical)
+                    train_psi, store, refresh, store=store, policy=policy, dataset=dataset, features=phi,
+                    actions=actions[pid], variant=variant, successor=successor, canonical=canonical)
         if config.evaluation.fqe:
-            fqe_futures[pid] = ledger.submit(train_fqe, store, refresh, store=store, policy_id=pid,
-                                      dataset_path=dataset["path"], dataset_sha=dataset["sha"], actions=actions[pid],
-                                      successor=successor, canonical=canonical)
+            fqe_futures[pid] = ledger.submit(train_fqe, store, refresh, store=store, policy=policy, dataset=dataset,
+                                             actions=actions[pid], successor=successor, canonical=canonical)
     trained, fqe = ledger.settle(psi_futures), ledger.settle(fqe_futures)
     out = {}
     for policy in policies:
         pid = policy.policy_id
         mine = [o for (p, _), o in trained.items() if p == pid] + ([fqe[pid]] if pid in fqe else [])
         errors = [o.error for o in mine if not o.ok]
-        out[pid] = {"psi": {label: o.value for (p, label), o in trained.items() if p == pid and o.ok},
-                    "fqe": fqe[pid].value if pid in fqe else None,
-                    "error": str(errors[0]) if errors else None}
+        out[pid] = PolicyBranch(pid, actions[pid], {label: o.value for (p, label), o in trained.items() if p == pid and o.ok},
+                                fqe[pid].value if pid in fqe and fqe[pid].ok else None, str(errors[0]) if errors else None)
     return out, ledger.summary()
 
 
 @flow(name="catalog", validate_parameters=False)
-def catalog_stage(store: str, config: PipelineConfig, dataset: dict, policies: list[PolicyFile], actions: dict[str, dict],
-                  trained: dict[str, dict]) -> dict:
+def catalog_stage(store: str, config: PipelineConfig, dataset: DatasetRef, policies: list[PolicyFile],
+                  trained: dict[str, PolicyBranch]) -> dict:
     """Ψ, Actions and FQE rows of this run's D_can into DuckDB (every run: the catalog is the truth)."""
     ledger = Ledger()
-    branches = [{"policy_id": p.policy_id, "actions": actions[p.policy_id], "psi": trained[p.policy_id]["psi"],
-                 "fqe": trained[p.policy_id]["fqe"]} for p in policies]
-    future = ledger.submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset["key"]),
-                             dataset_path=dataset["path"], canonical=config.evaluation.canonical, branches=branches,
-                             demonstrations=config.evaluation.demonstration_episodes(dataset)[0])
+    future = ledger.submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset.key),
+                                    dataset=dataset, canonical=config.evaluation.canonical,
+                                    branches=[trained[p.policy_id] for p in policies],
+                                    demonstrations=config.evaluation.demonstration_episodes(dataset)[0])
     ledger.settle({"aggregate": future})["aggregate"].unwrap()
     return ledger.summary()
 
 
 @flow(name="evaluation", validate_parameters=False)
-def evaluation_stage(store: str, runs: dict[str, str], config: PipelineConfig, dataset: dict,
-                     groups: dict[str, list[PolicyFile]], features: dict[str, dict]) -> tuple:
+def evaluation_stage(store: str, runs: dict[str, str], config: PipelineConfig, dataset: DatasetRef,
+                     groups: dict[str, list[PolicyFile]], features: dict[str, FeaturesRef]) -> tuple:
     """Per setting (``runs``: setting -> its run id; ``groups``: setting -> its policies): metrics, the
     ranking with intervals, what to evaluate next. Returns setting -> the Outcome of its evaluation
     (its result with the recommendation), or of the recommendation where only that failed."""
@@ -330,7 +326,7 @@ def evaluation_stage(store: str, runs: dict[str, str], config: PipelineConfig, d
     futures = {
         setting: ledger.submit_uncached(
             evaluate, store=store, run_id=runs[setting], setting=setting, dataset=dataset,
-            catalog_key=config.evaluation.catalog_key(dataset["key"]),
+            catalog_key=config.evaluation.catalog_key(dataset.key),
             policies=[{"policy_id": p.policy_id, "name": p.name, "measured_return": p.measured_return}
                       for p in group],
             features=labels, evaluation=vars(config.evaluation), gamma=config.successor.gamma,
@@ -440,14 +436,14 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
         ledger.merge(states)
         for setting, group in groups.items():
             for policy in list(group):
-                error = trained[policy.policy_id]["error"]
+                error = trained[policy.policy_id].error
                 if error is not None:
                     failures[policy.name] = error
                     catalog.mark_failed(policy.policy_id, setting, error)
                     group.remove(policy)
         policies = [p for group in groups.values() for p in group]
         with clock("catalog"):
-            ledger.merge(catalog_stage(store, config, dataset, policies, actions, trained))
+            ledger.merge(catalog_stage(store, config, dataset, policies, trained))
         with clock("evaluation"):
             results, states = evaluation_stage(store, runs, config, dataset, groups, features)
         ledger.merge(states)
@@ -485,20 +481,20 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
     evaluations = {s: e for s, e in evaluations.items() if s in directories}
     return {"run_id": runs[main], "report_dir": str(directories[main]), "evaluation": evaluations[main],
             "evaluations": evaluations, "run_ids": runs, "report_dirs": {s: str(d) for s, d in directories.items()},
-            "failures": failures, "notes": notes, "task_states": ledger.summary(), "dataset": dataset, "stage_seconds": clock.seconds}
+            "failures": failures, "notes": notes, "task_states": ledger.summary(), "dataset": dataset.to_dict(), "stage_seconds": clock.seconds}
 
 
-def effective_config(config: PipelineConfig, dataset: dict) -> tuple[PipelineConfig, dict[str, str]]:
+def effective_config(config: PipelineConfig, dataset: DatasetRef) -> tuple[PipelineConfig, dict[str, str]]:
     """The config as this dataset allows it: no reward column turns FQE and the fully-offline estimate
     off (with a note); an image encoder on a dataset without cameras is an error."""
     notes = {}
-    if not dataset["cameras"]:
+    if not dataset.cameras:
         needing = [encoder_label(e) for e in config.encoders if e.name != "state"]
         if needing:
-            raise ValueError(f"encoder(s) {needing} need images, and the dataset at {dataset['path']} has no cameras: "
+            raise ValueError(f"encoder(s) {needing} need images, and the dataset at {dataset.path} has no cameras: "
                              "list only name = \"state\" in [[encoders]], or import a dataset with cameras")
-    if not dataset["spec"]["has_reward"] and (config.evaluation.fqe or config.evaluation.offline):
-        notes["FQE and fully offline"] = (f"off: the dataset at {dataset['path']} has no reward column "
+    if not dataset.spec.has_reward and (config.evaluation.fqe or config.evaluation.offline):
+        notes["FQE and fully offline"] = (f"off: the dataset at {dataset.path} has no reward column "
                                           "(set evaluation.fqe = false and evaluation.offline = false to silence this)")
         config = dataclasses.replace(config, evaluation=dataclasses.replace(config.evaluation, fqe=False, offline=False))
     return config, notes

@@ -1,81 +1,19 @@
-"""One record per policy file of a run, worked out once: a checkpoint (or an ``expert:`` spec, or a
-zoo member) with its identity, the setting its declared cameras put it in, its sidecar's fields,
-the returns declared for its bytes and any fault of the file itself. The stages read this record;
-none of them opens the sidecar or hashes the bytes again.
+"""One record per policy file of a run (tasks.records.PolicyFile), worked out once: a checkpoint (or
+an ``expert:`` spec, or a zoo member) with its identity, the setting its declared cameras put it in,
+its sidecar's fields, the returns declared for its bytes and any fault of the file itself. The stages
+and the tasks of its branch (act, train-psi, train-fqe) read this record; none of them opens the
+sidecar or hashes the bytes again.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from pi2vec_domains.policies import declared_inputs, read_sidecar
 from pi2vec_domains.protocol import camera_of, setting_name
 from pi2vec_domains.registry import is_expert_spec, policy_identity
 from storage.files import resolve_in_store, sha256_json
-
-
-@dataclass(frozen=True)
-class PolicyFile:
-    """A policy file of the run.
-
-    Attributes:
-      name: what reports and the CLI call it (a checkpoint's file stem).
-      reference: its path, or an ``expert:`` spec.
-      kind: "checkpoint", or the zoo member's kind.
-      measure: whether the run measures its returns by rollouts (the zoo's members).
-      setting: the (dataset, cameras) setting it is ranked in.
-      metadata: the sidecar's fields (or the zoo's record of the member).
-      inputs_key: hash of the inputs and image range its sidecar declares ("" for none).
-      policy_id: sha256 of its bytes (of the spec's canonical form); None when they cannot be read.
-      declared_returns: the returns declared for its bytes (`pi2vec add --returns`), or ().
-      error: why this file cannot be used (unreadable, or a bad sidecar): it fails alone.
-      measured_return: the catalog's measured return, once the run recorded the outcomes.
-    """
-
-    name: str
-    reference: str
-    kind: str
-    measure: bool
-    setting: str
-    metadata: Mapping[str, Any] = field(default_factory=dict)
-    inputs_key: str = ""
-    policy_id: str | None = None
-    declared_returns: tuple[float, ...] = ()
-    error: str | None = None
-    measured_return: float | None = None
-
-    @property
-    def task(self) -> str:
-        """The setting, as the catalog's ``task`` column names it."""
-        return self.setting
-
-    @property
-    def readable(self) -> bool:
-        """Its bytes were read (an identity), so it has a catalog row even if it fails."""
-        return self.policy_id is not None
-
-    def known_measurement(self, rolled_out: dict | None) -> dict | None:
-        """Its measurement: its rollouts, else the returns declared in a CSV, else its sidecar's mean."""
-        if rolled_out is not None:
-            return rolled_out
-        if self.declared_returns:
-            returns = list(self.declared_returns)
-            return {"mean_return": sum(returns) / len(returns), "episode_returns": returns, "source": "declared"}
-        if "measured_return" in self.metadata:
-            return {"mean_return": float(self.metadata["measured_return"])}
-        return None
-
-    def catalog_row(self) -> dict:
-        """What register_policies records for it."""
-        return {"policy_id": self.policy_id, "name": self.name, "reference": self.reference, "kind": self.kind,
-                "task": self.task}
-
-    def with_measured_return(self, value: float | None) -> "PolicyFile":
-        return dataclasses.replace(self, measured_return=value)
+from tasks.records import PolicyFile
 
 
 def identified(reference: str) -> tuple[str | None, str | None]:

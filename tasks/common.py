@@ -13,11 +13,14 @@ import hashlib
 import re
 from pathlib import Path
 
+from dataclasses import dataclass, field
+
 from prefect import Task
-from prefect.cache_policies import CacheKeyFnPolicy, Inputs
+from prefect.cache_policies import CacheKeyFnPolicy, CachePolicy, Inputs
 from prefect.settings import PREFECT_API_URL
 
 from tasks.code_digest import code_digest
+from tasks.records import content_of
 from tasks.result_records import PlainJSON, StoreResultFiles
 
 RESULTS_DIR = "prefect-results"
@@ -28,11 +31,23 @@ def task_code_key(context, parameters) -> str:
     return code_digest(context.task.fn)
 
 
-# Where things are is not what they are: these inputs name locations (the store, a dataset directory, a
-# checkpoint file) whose content another input already hashes (dataset_sha, policy_id, inputs_key), and
+@dataclass
+class ContentInputs(CachePolicy):
+    """Prefect's Inputs policy, with each record input (tasks/records.py) hashed by its content key.
+    Not a subclass of Inputs: a compound policy replaces its Inputs members with a plain one."""
+
+    exclude: list[str] = field(default_factory=list)
+
+    def compute_key(self, task_ctx, inputs, flow_parameters, **kwargs):
+        return Inputs(exclude=self.exclude).compute_key(
+            task_ctx, {k: content_of(v) for k, v in (inputs or {}).items()}, flow_parameters, **kwargs)
+
+
+# Where things are is not what they are: records are hashed by their content keys, these inputs name
+# locations (the store, a checkpoint file) whose content another input already hashes (policy_id), and
 # results record store-relative paths, so a moved or copied store keeps every cache entry.
-LOCATION_INPUTS = ["store", "dataset_path", "reference"]
-CONTENT_CACHE = Inputs(exclude=LOCATION_INPUTS) + CacheKeyFnPolicy(cache_key_fn=task_code_key)
+LOCATION_INPUTS = ["store", "reference"]
+CONTENT_CACHE = ContentInputs(exclude=LOCATION_INPUTS) + CacheKeyFnPolicy(cache_key_fn=task_code_key)
 
 
 _SAVED_RESULT_FILES: dict[tuple[str, str], StoreResultFiles] = {}

@@ -1,7 +1,7 @@
 """Tasks that make the domain: the offline dataset (collected or imported), the policy zoo, ground-truth returns.
 
-A dataset is passed on as a ``DatasetRef`` dict: path, key, sha (of its manifest's file list), rows,
-cameras (the views the image encoders see) and spec (``pi2vec_domains.protocol.DatasetSpec``).
+A dataset is passed on as a ``tasks.records.DatasetRef``: path, key, sha (of its manifest's file list),
+rows, cameras (the views the image encoders see) and spec (``pi2vec_domains.protocol.DatasetSpec``).
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ from storage.import_names import imported_dataset_path, read_import_entry
 from storage.files import sha256_json, store_relative
 from storage.zoo import read_zoo, write_zoo, zoo_directory
 from tasks.progress import Progress
+from tasks.records import DatasetRef
 
 
 @task(name="collect-dataset")
-def collect_dataset(store: str, dataset: dict) -> dict:
+def collect_dataset(store: str, dataset: dict) -> DatasetRef:
     """Collect D from the simulated domain (or reuse a verified copy); returns its path, key and manifest hash."""
     config = DatasetConfig.from_dict(dataset)
     total = len(config.tasks) * config.episodes_per_task
@@ -29,20 +30,17 @@ def collect_dataset(store: str, dataset: dict) -> dict:
     return dataset_ref(path, list(config.cameras), store)
 
 
-def dataset_ref(path, cameras: list[str], store: str | None = None) -> dict:
+def dataset_ref(path, cameras: list[str], store: str | None = None, demonstrations=None) -> DatasetRef:
     """The dataset as a record; ``path`` relative to ``store`` when given (storage.files.resolve_in_store)."""
     manifest = read_manifest(path)
-    ref = {"path": store_relative(store, path) if store else str(path), "key": manifest["key"],
-           "sha": sha256_json(manifest["files"]), "rows": manifest["rows"], "cameras": cameras,
-           "spec": dataset_spec(manifest).to_dict()}
     lossy = {c: f["encoding"] for c, f in (manifest.get("frames") or {}).items() if f.get("lossy") and c in cameras}
-    if lossy:  # the report says so (absent otherwise, so collected datasets keep their cache keys)
-        ref["lossy_frames"] = lossy
-    return ref
+    return DatasetRef(store_relative(store, path) if store else str(path), manifest["key"],
+                      sha256_json(manifest["files"]), int(manifest["rows"]), tuple(cameras), dataset_spec(manifest),
+                      lossy, None if demonstrations is None else tuple(demonstrations))
 
 
 @task(name="open-imported-dataset", cache_policy=NO_CACHE)
-def open_imported(store: str, name: str, cameras: list[str]) -> dict:
+def open_imported(store: str, name: str, cameras: list[str]) -> DatasetRef:
     """The dataset imported as ``name``, verified against its manifest; ``cameras`` (empty: all) checked."""
     path = imported_dataset_path(store, name)
     spec = dataset_spec(verify_dataset(path))
@@ -50,11 +48,8 @@ def open_imported(store: str, name: str, cameras: list[str]) -> dict:
     if unknown:
         raise ValueError(f"dataset.cameras lists {unknown}, which dataset {name!r} does not have "
                          f"(it has {sorted(spec.cameras)})")
-    ref = dataset_ref(path, list(cameras) or sorted(spec.cameras), store)
-    marked = (read_import_entry(store, name) or {}).get("demonstrations")
-    if marked:  # absent otherwise; evaluation only (no cached task reads it)
-        ref["demonstrations"] = marked
-    return ref
+    marked = (read_import_entry(store, name) or {}).get("demonstrations")  # evaluation only: not in the content key
+    return dataset_ref(path, list(cameras) or sorted(spec.cameras), store, marked or None)
 
 
 @task(name="verify-dataset", cache_policy=NO_CACHE)

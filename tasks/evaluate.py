@@ -23,6 +23,7 @@ from storage.files import resolve_in_store
 from storage.study_rows import StoredStudyRows
 from tasks.code_digest import code_digest
 from tasks.common import artifact_key
+from tasks.records import DatasetRef, FeaturesRef
 from tasks.ranking import (
     current_recommendation,
     load_state,
@@ -37,8 +38,8 @@ STUDY_FIELDS = tuple(f.name for f in dataclasses.fields(StudyConfig))
 
 @task(name="evaluate")
 def evaluate(
-    store: str, run_id: str, setting: str, dataset: dict, catalog_key: str, policies: list[dict],
-    features: dict[str, dict], evaluation: dict, gamma: float, selection: dict | None = None,
+    store: str, run_id: str, setting: str, dataset: DatasetRef, catalog_key: str, policies: list[dict],
+    features: dict[str, FeaturesRef], evaluation: dict, gamma: float, selection: dict | None = None,
 ) -> dict:
     """Metrics of every representation on the measured policies; predicted returns of the others.
 
@@ -93,24 +94,24 @@ def evaluate(
     catalog.set_ranking_inputs(run_id, ranking_inputs(catalog_key, [label.key for label in labels],
                                                       [p["policy_id"] for p in policies], config,
                                                       selection_config.to_dict()))
-    demonstrations, marked_by = demonstration_mark(evaluation.get("demonstrations"), dataset.get("demonstrations"))
+    demonstrations, marked_by = demonstration_mark(evaluation.get("demonstrations"), dataset.demonstrations)
     return {"setting": setting, "rows": rows, "values": values.tolist(), "names": [p["name"] for p in measured],
             "demonstrations": {"episodes": None if demonstrations is None else len(demonstrations),
                                "source": marked_by, "scored": ACTION_MSE in snapshot.estimates},
             "ranking": ranking, "ranked_with": chosen, "calibration": calibrated,
-            "lossy_frames": dataset.get("lossy_frames") or {},
+            "lossy_frames": dict(dataset.lossy_frames),
             "answer": {"rule": config.answer, "predictor": config.predictor,
                        "row": answer_row(config.answer, config.predictor), "pool": list(snapshot.candidates)}}
 
 
-def offline_estimates(store: str, dataset: dict, features: dict[str, dict], labels: list[PsiLabel],
+def offline_estimates(store: str, dataset: DatasetRef, features: dict[str, FeaturesRef], labels: list[PsiLabel],
                       snapshot: SettingSnapshot, gamma: float) -> dict[str, np.ndarray]:
     """The fully offline ⟨Ψ, w⟩ of every policy per Ψ, with w fitted to the dataset's rewards."""
-    steps = read_steps(resolve_in_store(store, dataset["path"]))
+    steps = read_steps(dataset.directory(store))
     t = transition_rows(steps["is_last"])
     estimates = {}
     for label in labels:
-        phi = read_matrix(resolve_in_store(store, features[label.key]["path"]), "phi")
+        phi = read_matrix(resolve_in_store(store, features[label.key].path), "phi")
         cumulants = transition_features(phi[t], phi[t + 1], label.variant)
         weights, intercept = fit_reward_weights(cumulants, steps["reward"][t])
         estimates[label.offline_row] = offline_values(snapshot.representations[label.row], weights, intercept, gamma)

@@ -14,6 +14,7 @@ from storage.arrays import read_matrix, write_matrix
 from storage.datasets import iter_image_batches, read_manifest, read_steps
 from storage.files import resolve_in_store, sha256_json, store_relative
 from tasks.progress import Progress
+from tasks.records import DatasetRef, FeaturesRef
 
 STATE_VIEW = "state"
 
@@ -23,9 +24,10 @@ def features_directory(store: str, dataset_key: str, encoder: dict) -> Path:
 
 
 @task(name="encode-view")
-def encode_view(store: str, dataset_path: str, dataset_sha: str, encoder: dict, view: str) -> dict:
+def encode_view(store: str, dataset: DatasetRef, encoder: dict, view: str) -> FeaturesRef:
     """φ of every dataset row seen from ``view`` (or of the observation, for ``state``)."""
     config = EncoderConfig(**encoder)
+    dataset_path = dataset.directory(store)
     manifest = read_manifest(dataset_path)
     out = features_directory(store, manifest["key"], encoder) / f"{view}.parquet"
     if config.name == "state":
@@ -44,18 +46,19 @@ def encode_view(store: str, dataset_path: str, dataset_sha: str, encoder: dict, 
         phi = np.concatenate(chunks)
         fingerprint = model.fingerprint
     sha = write_matrix(out, phi, "phi", {"encoder": fingerprint, "view": view, "dataset": manifest["key"]})
-    return {"path": store_relative(store, out), "sha": sha, "fingerprint": fingerprint, "dim": int(phi.shape[1])}
+    return FeaturesRef(store_relative(store, out), sha, int(phi.shape[1]), fingerprint)
 
 
 @task(name="prepare-features")
-def prepare_features(store: str, dataset_key: str, encoder: dict, views: list[dict], pca_components: int | None) -> dict:
+def prepare_features(store: str, dataset_key: str, encoder: dict, views: list[FeaturesRef],
+                     pca_components: int | None) -> FeaturesRef:
     """Sum the views' φ (π2vec §3.1), then project with one PCA fitted on this dataset."""
-    phi = sum(read_matrix(resolve_in_store(store, v["path"]), "phi") for v in views)
+    phi = sum(read_matrix(resolve_in_store(store, v.path), "phi") for v in views)
     projection = None
     if pca_components is not None and pca_components < phi.shape[1]:
         projection = fit_pca(phi, PCAConfig(components=min(pca_components, len(phi))))
         phi = projection.transform(phi)
     suffix = f"pca{projection.components.shape[0]}" if projection is not None else "full"
     out = features_directory(store, dataset_key, encoder) / f"phi-{suffix}.parquet"
-    sha = write_matrix(out, phi, "phi", {"views": ",".join(v["sha"][:12] for v in views)})
-    return {"path": store_relative(store, out), "sha": sha, "dim": int(phi.shape[1])}
+    sha = write_matrix(out, phi, "phi", {"views": ",".join(v.sha[:12] for v in views)})
+    return FeaturesRef(store_relative(store, out), sha, int(phi.shape[1]))

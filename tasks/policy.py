@@ -21,8 +21,9 @@ from pi2vec_core.study import PsiLabel
 from pi2vec_core.successor import SFConfig, model_checkpoint
 from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
-from storage.datasets import dataset_spec, input_batches, read_manifest, read_steps
+from storage.datasets import input_batches, read_steps
 from storage.files import atomic_file, resolve_in_store, sha256_json, store_relative
+from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile, TrainedPsi
 
 
 ACT_BATCH = 256  # rows per forward pass: bounds the decoded frames in memory
@@ -37,79 +38,79 @@ def training_slot() -> threading.BoundedSemaphore:
 
 
 @task(name="act")
-def act(store: str, reference: str, policy_id: str, dataset_path: str, dataset_sha: str, inputs_key: str = "") -> dict:
+def act(store: str, policy: PolicyFile, dataset: DatasetRef) -> ActionsRef:
     """π(s) on every dataset state, fed exactly the inputs the policy declares (validated on a probe
     batch of the dataset first: a missing camera or a wrong shape fails here, alone).
 
-    ``inputs_key``: a hash of the sidecar's declared inputs and image range ("" for none), so that
-    editing them recomputes the actions (the checkpoint's bytes, its identity, did not change)."""
-    manifest = read_manifest(dataset_path)
-    spec = dataset_spec(manifest)
-    probe = next(input_batches(dataset_path, spec.inputs(), PROBE_BATCH, rows=PROBE_BATCH))
-    policy = load_policy(reference, probe, spec.action_dim, spec.action_bounds)
-    chunks = [policy.act_on(batch) for batch in input_batches(dataset_path, policy.inputs, ACT_BATCH)]
+    The policy's content key holds its ``inputs_key`` (a hash of the sidecar's declared inputs and
+    image range), so that editing them recomputes the actions (the checkpoint's bytes did not change)."""
+    dataset_path = dataset.directory(store)
+    probe = next(input_batches(dataset_path, dataset.spec.inputs(), PROBE_BATCH, rows=PROBE_BATCH))
+    loaded = load_policy(policy.reference, probe, dataset.spec.action_dim, dataset.spec.action_bounds)
+    chunks = [loaded.act_on(batch) for batch in input_batches(dataset_path, loaded.inputs, ACT_BATCH)]
     actions = np.concatenate(chunks)
     if not np.isfinite(actions).all():
-        raise ValueError(f"policy {reference!r} returned NaN/inf actions on dataset states: the checkpoint is broken")
-    out = Path(store) / "actions" / policy_id / f"{manifest['key']}{'-' + inputs_key[:12] if inputs_key else ''}.parquet"
-    return {"path": store_relative(store, out), "sha": write_matrix(out, actions, "action", {"policy": policy_id})}
+        raise ValueError(f"policy {policy.reference!r} returned NaN/inf actions on dataset states: the checkpoint is broken")
+    suffix = f"-{policy.inputs_key[:12]}" if policy.inputs_key else ""
+    out = Path(store) / "actions" / policy.policy_id / f"{dataset.key}{suffix}.parquet"
+    return ActionsRef(store_relative(store, out), write_matrix(out, actions, "action", {"policy": policy.policy_id}))
 
 
-def _dataset_arrays(dataset_path: str, canonical: dict):
+def _dataset_arrays(store: str, dataset: DatasetRef, canonical: dict):
     """The dataset's columns and D_can (``canonical``: seed, first_state_only)."""
-    steps = read_steps(dataset_path)
+    steps = read_steps(dataset.directory(store))
     rows = sample_canonical_states(steps["episode"], canonical["seed"], canonical["first_state_only"])
     return steps, rows
 
 
 @task(name="train-psi")
 def train_psi(
-    store: str, policy_id: str, dataset_path: str, dataset_sha: str, features: dict, actions: dict,
+    store: str, policy: PolicyFile, dataset: DatasetRef, features: FeaturesRef, actions: ActionsRef,
     variant: str, successor: dict, canonical: dict,
-) -> dict:
+) -> TrainedPsi:
     """Train ψ_π for one (policy, encoder, variant) and return Ψ_π over D_can."""
     config = SFConfig.from_dict(successor)
-    steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
+    steps, canonical_rows = _dataset_arrays(store, dataset, canonical)
     with training_slot():  # the body runs only on a cache miss
-        phi = read_matrix(resolve_in_store(store, features["path"]), "phi")
-        result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(resolve_in_store(store, actions["path"]), "action"),
+        phi = read_matrix(resolve_in_store(store, features.path), "phi")
+        result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(resolve_in_store(store, actions.path), "action"),
                                  variant, config, canonical_rows, steps.get("is_terminal"), steps.get("final_step"))
-    key = sha256_json([features["sha"], actions["sha"], variant, successor, canonical])[:16]
-    out = Path(store) / "sf" / policy_id / f"{key}.pt"
+    key = sha256_json([features.sha, actions.sha, variant, successor, canonical])[:16]
+    out = Path(store) / "sf" / policy.policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
         torch.save(model_checkpoint(result.model), handle)
-    return {"psi": [float(v) for v in psi], "sf_key": key, "sf_path": store_relative(store, out), "steps": result.steps,
-            "stopped_early": result.stopped_early}
+    return TrainedPsi(tuple(float(v) for v in psi), key, store_relative(store, out), int(result.steps),
+                      bool(result.stopped_early))
 
 
 @task(name="train-fqe")
-def train_fqe(store: str, policy_id: str, dataset_path: str, dataset_sha: str, actions: dict,
-              successor: dict, canonical: dict) -> dict:
+def train_fqe(store: str, policy: PolicyFile, dataset: DatasetRef, actions: ActionsRef,
+              successor: dict, canonical: dict) -> float:
     """Scalar FQE baseline: the policy's estimated discounted value over D_can."""
     config = SFConfig.from_dict({**successor, "head": "mean"})
-    steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
+    steps, canonical_rows = _dataset_arrays(store, dataset, canonical)
     observations = steps["observation"]
     statistics = StateStatistics.from_observations(observations)
     inputs = (observations - statistics.mean) / statistics.std
     with training_slot():
         value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
-                                 read_matrix(resolve_in_store(store, actions["path"]), "action"), config, canonical_rows,
+                                 read_matrix(resolve_in_store(store, actions.path), "action"), config, canonical_rows,
                                  steps.get("is_terminal"), steps.get("final_step"))
-    return {"value": value}
+    return float(value)
 
 
 @task(name="aggregate", cache_policy=NO_CACHE)
-def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, branches: list[dict],
+def aggregate(store: str, dataset_key: str, dataset: DatasetRef, canonical: dict, branches: list[PolicyBranch],
               demonstrations: list[int] | None = None) -> int:
     """Write every policy's Ψ (one per encoder/variant), Actions, action-MSE and FQE rows into DuckDB,
     in one transaction.
 
-    ``branches``: per policy, its policy_id, actions file, trained Ψ (label -> train-psi result)
-    and FQE result (or None). ``demonstrations``: the episodes the action error is measured on (None:
+    ``branches``: per policy, its actions, trained Ψ (label -> train-psi result) and FQE value (or
+    None). ``demonstrations``: the episodes the action error is measured on (None:
     every episode). Uncached, like register-policies: a config switched back to an earlier one must
     rewrite the rows that the run in between replaced (the catalog holds one Ψ per key, the current one).
     """
-    steps, canonical_rows = _dataset_arrays(dataset_path, canonical)
+    steps, canonical_rows = _dataset_arrays(store, dataset, canonical)
     try:
         demo_rows = demonstration_rows(steps["episode"], steps["is_last"], steps.get("final_step"), demonstrations)
     except ValueError as error:
@@ -117,16 +118,16 @@ def aggregate(store: str, dataset_key: str, dataset_path: str, canonical: dict, 
                          "has") from None
     psi, baselines = [], []
     for branch in branches:
-        pid = branch["policy_id"]
-        for label, trained in branch["psi"].items():
+        pid = branch.policy_id
+        for label, trained in branch.psi.items():
             psi_label = PsiLabel.parse(label)
-            psi.append((pid, psi_label.encoder, psi_label.variant, trained["sf_key"], trained["psi"]))
-        policy_actions = read_matrix(resolve_in_store(store, branch["actions"]["path"]), "action")
+            psi.append((pid, psi_label.encoder, psi_label.variant, trained.sf_key, list(trained.psi)))
+        policy_actions = read_matrix(resolve_in_store(store, branch.actions.path), "action")
         vector = policy_actions_representation(policy_actions, canonical_rows)
         baselines.append((pid, "actions", vector.tolist()))
         baselines.append((pid, "action_mse", [action_mse(policy_actions, steps["action"], demo_rows)]))
-        if branch["fqe"] is not None:
-            baselines.append((pid, "fqe", [branch["fqe"]["value"]]))
+        if branch.fqe is not None:
+            baselines.append((pid, "fqe", [branch.fqe]))
     Catalog(store).upsert_representations(dataset_key, psi, baselines)
     return len(psi)
 

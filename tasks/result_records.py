@@ -6,6 +6,8 @@ on a shared disk would be code that every cache hit runs. Here every task result
 and the store's result files are read through ``StoreResultFiles``, which hands Prefect only a
 record whose serializer is exactly ``PlainJSON`` and whose result parses as JSON: anything else —
 a crafted record, a truncated one, an old cloudpickle one — is a cache miss and the task reruns.
+A pipeline record (tasks/records.py) is written as ``{"__record__": type name, "fields": ...}`` and read
+back only as one of ``RECORD_TYPES``: a name that is not listed is a cache miss, not an import.
 Records are written to a temporary name and renamed, so a kill leaves no half-written record.
 """
 
@@ -22,8 +24,10 @@ from prefect.utilities.asyncutils import run_sync_in_worker_thread
 from prefect._internal.compatibility.async_dispatch import async_dispatch
 
 from storage.files import atomic_file
+from tasks.records import RECORD_TYPES
 
 SERIALIZER_TYPE = "pi2vec-json"
+RECORD_TAG = "__record__"
 
 
 class UntrustedRecordError(ValueError):
@@ -32,6 +36,8 @@ class UntrustedRecordError(ValueError):
 
 def _plain(value: Any) -> Any:
     """JSON for the few non-JSON types a task result may hold; anything else is a bug to surface."""
+    if RECORD_TYPES.get(type(value).__name__) is type(value):
+        return {RECORD_TAG: type(value).__name__, "fields": value.to_dict()}
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):
@@ -39,11 +45,22 @@ def _plain(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"a task result holds a {type(value).__name__}, which is not plain data; "
-                    "return numbers, strings, lists and dicts")
+                    "return numbers, strings, lists, dicts and the records of tasks/records.py")
+
+
+def _record(value: dict) -> Any:
+    """A tagged JSON object back as its record type (only the listed types)."""
+    if RECORD_TAG not in value:
+        return value
+    kind = RECORD_TYPES.get(value[RECORD_TAG])
+    if kind is None or set(value) != {RECORD_TAG, "fields"} or not isinstance(value["fields"], dict):
+        raise UntrustedRecordError(f"a result names record type {value[RECORD_TAG]!r}, which pi2vec does not write")
+    return kind.from_dict(value["fields"])
 
 
 class PlainJSON(Serializer):
-    """Task results as JSON text: numbers, strings, lists, dicts (tuples come back as lists)."""
+    """Task results as JSON text: numbers, strings, lists, dicts (tuples come back as lists) and the
+    pipeline's records."""
 
     type: Literal["pi2vec-json"] = SERIALIZER_TYPE
 
@@ -51,7 +68,7 @@ class PlainJSON(Serializer):
         return json.dumps(obj, default=_plain, ensure_ascii=False).encode()
 
     def loads(self, blob: bytes) -> Any:
-        return json.loads(blob)
+        return json.loads(blob, object_hook=_record)
 
 
 def checked_record(content: bytes, label: str) -> bytes:
@@ -68,9 +85,13 @@ def checked_record(content: bytes, label: str) -> bytes:
     if not isinstance(result, str):
         raise UntrustedRecordError(f"{label} holds a result that is not JSON text")
     try:
-        json.loads(result)
+        PlainJSON().loads(result.encode())
     except json.JSONDecodeError:
         raise UntrustedRecordError(f"{label} holds a result that is not JSON") from None
+    except UntrustedRecordError as error:
+        raise UntrustedRecordError(f"{label}: {error}") from None
+    except (KeyError, TypeError, ValueError) as error:
+        raise UntrustedRecordError(f"{label} holds a record that does not read back ({error})") from None
     return content
 
 

@@ -11,15 +11,19 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from conftest import no_server_outlives
+from pi2vec_domains.protocol import DatasetSpec
 from storage.catalog import Catalog
 from tasks.code_digest import code_modules
+from tasks.common import CONTENT_CACHE, ContentInputs
 from tasks.data import build_zoo, collect_dataset, measure_return
 from tasks.features import encode_view, prepare_features
 from tasks.policy import act, train_fqe, train_psi
+from tasks.records import DatasetRef, FeaturesRef, PolicyFile
 
 ROOT = Path(__file__).resolve().parents[1]
 METAWORLD_DOMAIN = {"pi2vec_domains.metaworld.envs", "pi2vec_domains.metaworld.collection", "pi2vec_domains.metaworld.zoo"}
@@ -38,6 +42,30 @@ def test_psi_training_does_not_depend_on_the_metaworld_domain():
 def test_upstream_tasks_do_not_depend_on_the_psi_trainer():
     for task in (act, collect_dataset, build_zoo, measure_return, encode_view, prepare_features):
         assert "pi2vec_core.successor" not in code_modules(task), task.name
+
+
+def test_a_record_input_is_hashed_by_its_content_not_by_where_it_is():
+    assert any(isinstance(p, ContentInputs) for p in CONTENT_CACHE.policies)  # what in_store gives every task
+
+    def key(context, inputs, parameters):
+        return CONTENT_CACHE.compute_key(SimpleNamespace(task=act), inputs, parameters)
+
+    dataset = DatasetRef("datasets/d", "d", "a" * 64, 10, ("corner",), DatasetSpec(3, 2))
+    policy = PolicyFile("p", "/models/p.pt", "checkpoint", False, "door", policy_id="pid", inputs_key="ik")
+    measured = PolicyFile("p", "/models/p.pt", "checkpoint", False, "door", policy_id="pid", inputs_key="ik",
+                          measured_return=3.0)  # measuring a policy retrains nothing
+    views = [FeaturesRef("features/d/corner.parquet", "b" * 64, 4)]
+    inputs = {"store": "/stores/one", "dataset": dataset, "policy": policy, "views": views}
+    moved = {"store": "/elsewhere", "dataset": DatasetRef("/elsewhere/datasets/d", *list(vars(dataset).values())[1:]),
+             "policy": PolicyFile("p", "/copied/p.pt", "checkpoint", False, "door@corner", policy_id="pid",
+                                  inputs_key="ik"),
+             "views": [FeaturesRef("/elsewhere/features/d/corner.parquet", "b" * 64, 4)]}
+    assert key(None, inputs, {}) == key(None, moved, {}) == key(None, {**inputs, "policy": measured}, {})
+    for changed in ({"dataset": DatasetRef("datasets/d", "d", "c" * 64, 10, ("corner",), DatasetSpec(3, 2))},
+                    {"policy": PolicyFile("p", "/models/p.pt", "checkpoint", False, "door", policy_id="pid",
+                                          inputs_key="other")},
+                    {"views": [FeaturesRef("features/d/corner.parquet", "d" * 64, 4)]}):
+        assert key(None, {**inputs, **changed}, {}) != key(None, inputs, {}), changed
 
 
 @pytest.fixture(scope="module")

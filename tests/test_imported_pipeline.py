@@ -207,7 +207,7 @@ def test_a_minari_dataset_and_checkpoints_listed_in_the_config(tmp_path):
 
 def test_settings_with_too_few_measured_policies_are_left_out_alone():
     from flows.pipeline import rankable_settings
-    from flows.policy_files import PolicyFile
+    from tasks.records import PolicyFile
 
     policies = [PolicyFile(f"p{i}", f"p{i}.pt", "checkpoint", False, setting, measured_return=value)
                 for i, (setting, value) in enumerate([("robot", 1.0), ("robot", 2.0), ("robot", None),

@@ -374,8 +374,9 @@ def test_minari_with_its_defaults_imports_jpeg_frames_and_says_they_are_lossy(tm
     rows = np.flatnonzero(~steps["is_last"])
     np.testing.assert_array_equal(steps["reward"][rows], np.concatenate(written["rewards"]))
     ref = dataset_ref(path, ["pixels"])
-    assert ref["lossy_frames"] == {"pixels": "JPEG (minari jpeg_encoding)"}
-    assert "Frames are lossy: pixels: JPEG (minari jpeg_encoding)" in "\n".join(frames_lines(ref))
+    assert ref.lossy_frames == {"pixels": "JPEG (minari jpeg_encoding)"}
+    evaluation = {"lossy_frames": dict(ref.lossy_frames)}  # what the evaluate task passes to the report
+    assert "Frames are lossy: pixels: JPEG (minari jpeg_encoding)" in "\n".join(frames_lines(evaluation))
 
 
 class ConstantPolicy(torch.nn.Module):
@@ -392,7 +393,9 @@ def test_actions_far_outside_the_data_fail_the_policy_for_every_format(tmp_path,
     """Formats without an action space get bounds from the data (+25% of its range): a policy that always
     outputs 5.0 on data in [-1, 1] fails in `act`, the task that reads the bounds from the manifest."""
     from pi2vec_domains.policies import PolicyLoadError
+    from tasks.data import dataset_ref
     from tasks.policy import act
+    from tasks.records import PolicyFile
 
     source = lerobot if kind == "lerobot" else _own_layout(tmp_path, lerobot)
     result = import_dataset(tmp_path / "store", kind, source, "robot")
@@ -401,9 +404,14 @@ def test_actions_far_outside_the_data_fail_the_policy_for_every_format(tmp_path,
     bad, fine = tmp_path / "five.pt", tmp_path / "half.pt"
     torch.jit.script(ConstantPolicy(5.0, 2)).save(str(bad))
     torch.jit.script(ConstantPolicy(0.5, 2)).save(str(fine))
+    dataset = dataset_ref(result["path"], sorted(result["spec"]["cameras"]))
+
+    def policy(path: Path, policy_id: str) -> PolicyFile:
+        return PolicyFile(path.stem, str(path), "checkpoint", False, "robot", policy_id=policy_id)
+
     with pytest.raises(PolicyLoadError, match=r"returns actions in \[5, 5\], outside"):
-        act.fn(str(tmp_path / "store"), str(bad), "p-bad", result["path"], "sha")
-    assert (tmp_path / "store" / act.fn(str(tmp_path / "store"), str(fine), "p-fine", result["path"], "sha")["path"]).is_file()
+        act.fn(str(tmp_path / "store"), policy(bad, "p-bad"), dataset)
+    assert (tmp_path / "store" / act.fn(str(tmp_path / "store"), policy(fine, "p-fine"), dataset).path).is_file()
 
 
 def _completed_run(store: Path, run_id: str, dataset_key: str, setting: str = "robot") -> None:

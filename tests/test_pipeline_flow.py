@@ -79,7 +79,7 @@ def test_a_crafted_or_truncated_cache_record_is_a_miss_and_never_runs(store, fir
     records = {path: json.loads(path.read_bytes()) for path in (store / "prefect-results").iterdir()}
     results = {path: json.loads(record["result"]) for path, record in records.items()}
     act_records = sorted(path for path, result in results.items()
-                         if isinstance(result, dict) and str(result.get("path")).startswith("actions/"))
+                         if isinstance(result, dict) and result.get("__record__") == "ActionsRef")
     crafted, truncated = act_records[:2]
     marker = tmp_path / "payload-ran"
     record = records[crafted]

@@ -10,6 +10,8 @@ import pytest
 from prefect._internal.result_records import ResultRecord, ResultRecordMetadata
 from prefect.serializers import JSONSerializer, PickleSerializer
 
+from pi2vec_domains.protocol import DatasetSpec
+from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyFile, TrainedPsi
 from tasks.result_records import PlainJSON, UntrustedRecordError, checked_record
 from tests.crafted_archives import pickle_payload
 
@@ -26,6 +28,31 @@ def test_a_plain_json_record_round_trips():
     content = checked_record(record(PlainJSON(), value), "r")
     assert ResultRecord.deserialize(content).result == {"path": "actions/x.parquet", "psi": [0.5, 1.5], "steps": 3,
                                                         "none": None}
+
+
+DATASET = DatasetRef("datasets/d", "d-key", "a" * 64, 12, ("corner",), DatasetSpec(3, 2, {"corner": (8, 8)}, (-1.0, 1.0)),
+                     {"corner": "JPEG"}, (0, 2))
+
+
+@pytest.mark.parametrize("value", [
+    DATASET, ActionsRef("actions/p/d.parquet", "b" * 64), FeaturesRef("features/x.parquet", "c" * 64, 4, "random:1"),
+    TrainedPsi((0.5, 1.5), "k", "sf/p/k.pt", 30, True),
+    PolicyFile("ckpt", "/models/ckpt.pt", "checkpoint", False, "door@corner", {"inputs": {}}, "ik", "pid", (1.0,)),
+    {"views": [FeaturesRef("a", "b", 2)], "n": 1}])
+def test_a_pipeline_record_round_trips_as_its_own_type(value):
+    content = checked_record(record(PlainJSON(), value), "r")
+    assert ResultRecord.deserialize(content).result == value
+
+
+@pytest.mark.parametrize("tagged", [
+    {"__record__": "builtins.exec", "fields": {}},  # a type pi2vec does not write: never looked up by name
+    {"__record__": "DatasetRef", "fields": {"path": "x"}},  # a record that does not read back
+    {"__record__": "ActionsRef", "fields": ["x"]}])
+def test_a_result_naming_another_record_type_or_a_broken_record_is_refused(tagged):
+    content = json.loads(record(PlainJSON(), {"sha": "x"}))
+    content["result"] = json.dumps(tagged)
+    with pytest.raises(UntrustedRecordError):
+        checked_record(json.dumps(content).encode(), "r")
 
 
 def test_a_result_that_is_not_plain_data_is_refused_when_written():

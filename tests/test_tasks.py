@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from flows.config import load_config
+from flows.policy_files import zoo_file
 from pi2vec_domains.policies import PolicyLoadError
 from pi2vec_domains.registry import policy_identity
 from pi2vec_core.evaluation import METRICS
@@ -20,6 +21,7 @@ from tasks.evaluate import evaluate, recommend
 from tasks.features import encode_view, prepare_features
 from tasks.ranking import load_state
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
+from tasks.records import PolicyBranch, PolicyFile
 from tasks.report import report
 
 CONFIG = load_config(Path(__file__).parent / "configs" / "tiny.toml")
@@ -38,7 +40,7 @@ def located(store, record: dict, key: str = "path") -> dict:
 
 @pytest.fixture(scope="module")
 def dataset(store):
-    return located(store, collect_dataset.fn(store, CONFIG.dataset.to_dict()))
+    return collect_dataset.fn(store, CONFIG.dataset.to_dict()).located(store)
 
 
 @pytest.fixture(scope="module")
@@ -52,21 +54,26 @@ def features(store, dataset):
     out = {}
     for encoder in CONFIG.encoders:
         view = "state" if encoder.name == "state" else "corner"
-        encoded = encode_view.fn(store, dataset["path"], dataset["sha"], encoder.to_dict(), view)
-        out[encoder.name] = prepare_features.fn(store, dataset["key"], encoder.to_dict(), [encoded], 4)
+        encoded = encode_view.fn(store, dataset, encoder.to_dict(), view)
+        out[encoder.name] = prepare_features.fn(store, dataset.key, encoder.to_dict(), [encoded], 4)
     return out
 
 
 @pytest.fixture(scope="module")
-def acted(store, dataset, zoo):
-    return {m["name"]: act.fn(store, m["reference"], policy_identity(m["reference"]), dataset["path"], dataset["sha"])
-            for m in zoo}
+def files(store, zoo):
+    """Each member's record, as the flow builds it."""
+    return {m["name"]: zoo_file(store, m, "drawer-open-v3") for m in zoo}
+
+
+@pytest.fixture(scope="module")
+def acted(store, dataset, files):
+    return {name: act.fn(store, file, dataset) for name, file in files.items()}
 
 
 def test_collect_dataset_returns_path_key_and_content_hash(store, dataset):
-    assert Path(dataset["path"]).is_dir() and dataset["rows"] == 4 * 13
+    assert Path(dataset.path).is_dir() and dataset.rows == 4 * 13
     again = collect_dataset.fn(store, CONFIG.dataset.to_dict())  # reuses the verified copy
-    assert located(store, again) == dataset and not Path(again["path"]).is_absolute()  # a movable record
+    assert again.located(store) == dataset and not Path(again.path).is_absolute()  # a movable record
 
 
 def test_build_zoo_writes_members_with_references(zoo):
@@ -83,21 +90,21 @@ def test_measure_return_of_the_expert_beats_the_random_policy(zoo):
 
 
 def test_encode_and_prepare_features_write_parquet(store, features, dataset):
-    phi = read_matrix(resolve_in_store(store, features["random"]["path"]), "phi")
-    assert phi.shape == (dataset["rows"], 4) and features["state"]["dim"] == 4
+    phi = read_matrix(resolve_in_store(store, features["random"].path), "phi")
+    assert phi.shape == (dataset.rows, 4) and features["state"].dim == 4
     assert np.isfinite(phi).all()
 
 
 def test_act_writes_actions_and_rejects_a_bad_checkpoint(store, dataset, acted, tmp_path):
-    actions = read_matrix(resolve_in_store(store, next(iter(acted.values()))["path"]), "action")
-    assert actions.shape == (dataset["rows"], 4) and np.abs(actions).max() <= 1
+    actions = read_matrix(resolve_in_store(store, next(iter(acted.values())).path), "action")
+    assert actions.shape == (dataset.rows, 4) and np.abs(actions).max() <= 1
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"")
     with pytest.raises(PolicyLoadError, match="empty"):
-        act.fn(store, str(bad), "bad", dataset["path"], dataset["sha"])
+        act.fn(store, PolicyFile("bad", str(bad), "checkpoint", False, "drawer-open-v3", policy_id="bad"), dataset)
 
 
-def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, acted, tmp_path):
+def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, features, acted, tmp_path):
     successor = CONFIG.successor.to_dict()
     catalog = Catalog(store)
     policies, branches = [], []
@@ -105,33 +112,34 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
         {**m, "policy_id": policy_identity(m["reference"]), "kind": m["metadata"]["kind"], "task": "drawer-open-v3"}
         for m in zoo])
     for member, value in zip(zoo, [1.0, 5.0, 9.0, 3.0, 0.5]):
-        pid = policy_identity(member["reference"])
-        trained = {f"{name}/{variant}": train_psi.fn(store, pid, dataset["path"], dataset["sha"], features[name],
-                                                      acted[member["name"]], variant, successor, CANONICAL)
+        file = files[member["name"]]
+        pid = file.policy_id
+        trained = {f"{name}/{variant}": train_psi.fn(store, file, dataset, features[name], acted[member["name"]],
+                                                      variant, successor, CANONICAL)
                    for name in features for variant in ("phi", "delta")}
-        assert len(trained["state/phi"]["psi"]) == 4 and resolve_in_store(store, trained["state/phi"]["sf_path"]).is_file()
-        fqe = train_fqe.fn(store, pid, dataset["path"], dataset["sha"], acted[member["name"]], successor, CANONICAL)
-        assert np.isfinite(fqe["value"])
-        branches.append({"policy_id": pid, "actions": acted[member["name"]], "psi": trained, "fqe": fqe})
+        assert len(trained["state/phi"].psi) == 4 and resolve_in_store(store, trained["state/phi"].sf_path).is_file()
+        fqe = train_fqe.fn(store, file, dataset, acted[member["name"]], successor, CANONICAL)
+        assert np.isfinite(fqe)
+        branches.append(PolicyBranch(pid, acted[member["name"]], trained, fqe))
         policies.append({"policy_id": pid, "name": member["name"], "measured_return": value})
-    assert aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches) == 5 * 4
+    assert aggregate.fn(store, dataset.key, dataset, CANONICAL, branches) == 5 * 4
     policies[-1]["measured_return"] = None  # one unmeasured policy gets ranked
     (count,), = catalog.query("select count(*) from psi")
     assert count == 5 * 4
     (baselines,), = catalog.query("select count(*) from baselines")
     assert baselines == 5 * 3  # actions, action MSE and FQE per policy
-    steps = read_steps(resolve_in_store(store, dataset["path"]))
+    steps = read_steps(dataset.directory(store))
     first = zoo[0]
-    policy_actions = read_matrix(resolve_in_store(store, acted[first["name"]]["path"]), "action")
+    policy_actions = read_matrix(resolve_in_store(store, acted[first["name"]].path), "action")
     taken = ~steps["is_last"]
     for demonstrations, rows in ((None, taken), ([1], taken & (steps["episode"] == 1))):
-        aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches, demonstrations)
-        stored = catalog.baseline_vectors(dataset["key"], [policies[0]["policy_id"]])["action_mse"]
+        aggregate.fn(store, dataset.key, dataset, CANONICAL, branches, demonstrations)
+        stored = catalog.baseline_vectors(dataset.key, [policies[0]["policy_id"]])["action_mse"]
         by_hand = np.mean((policy_actions[rows] - steps["action"][rows]) ** 2)
         assert stored[policies[0]["policy_id"]] == [pytest.approx(by_hand, rel=1e-5)]
     with pytest.raises(ValueError, match=r"evaluation.demonstrations .*\[99\] are not in the dataset"):
-        aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches, [99])
-    aggregate.fn(store, dataset["key"], dataset["path"], CANONICAL, branches)
+        aggregate.fn(store, dataset.key, dataset, CANONICAL, branches, [99])
+    aggregate.fn(store, dataset.key, dataset, CANONICAL, branches)
     recorded = record_outcomes.fn(store, [
         {"policy_id": policies[0]["policy_id"], "task": "drawer-open-v3",
          "measurement": {"mean_return": 1.0, "stderr": 0.1}, "error": None},
@@ -144,7 +152,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
                          [policies[1]["policy_id"]]) == [("failed", "broken: fix the checkpoint")]
     labels = {f"{n}/{v}": features[n] for n in features for v in ("phi", "delta")}
     catalog.start_run("run-1", {}, "drawer-open-v3")
-    result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, dataset["key"], policies, labels,
+    result = evaluate.fn(store, "run-1", "drawer-open-v3", dataset, dataset.key, policies, labels,
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
     names = [row["representation"] for row in result["rows"]]
     assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
@@ -179,7 +187,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
 
     # another answer rule: its row joins the table, and `pi2vec rank` (catalog only) rebuilds its pool
     catalog.start_run("run-2", {}, "drawer-open-v3")
-    joined = evaluate.fn(store, "run-2", "drawer-open-v3", dataset, dataset["key"], policies, labels,
+    joined = evaluate.fn(store, "run-2", "drawer-open-v3", dataset, dataset.key, policies, labels,
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": False,
                           "answer": "best-of-all", "predictor": "ridge"}, 0.99)
     names = [row["representation"] for row in joined["rows"]]
@@ -193,7 +201,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
 
     # the cross-validation folds follow the policies, not the order they were listed in
     catalog.start_run("run-3", {}, "drawer-open-v3")
-    reordered = evaluate.fn(store, "run-3", "drawer-open-v3", dataset, dataset["key"], policies[::-1], labels,
+    reordered = evaluate.fn(store, "run-3", "drawer-open-v3", dataset, dataset.key, policies[::-1], labels,
                             {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
     assert reordered["rows"] == result["rows"] and reordered["ranked_with"] == result["ranked_with"]
     assert reordered["ranking"] == result["ranking"]
@@ -201,5 +209,5 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, features, 
 
 def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset):
     with pytest.raises(ValueError, match="cannot be split into 2 folds"):
-        evaluate.fn(store, "run-x", "s", dataset, dataset["key"], [{"policy_id": "a", "name": "a", "measured_return": 1.0}], {},
+        evaluate.fn(store, "run-x", "s", dataset, dataset.key, [{"policy_id": "a", "name": "a", "measured_return": 1.0}], {},
                     {"folds": 2, "repeats": 1, "seed": 0, "alpha": 1.0}, 0.99)
