@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
@@ -28,7 +29,6 @@ from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.study import StudyConfig, check_answer
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
-from tasks.records import DatasetRef
 
 
 @dataclass(frozen=True)
@@ -134,9 +134,10 @@ class EvaluationConfig:
         """How D_can is drawn, as the training and aggregation tasks take it."""
         return {"seed": self.canonical_seed, "first_state_only": self.canonical_states == "first"}
 
-    def demonstration_episodes(self, dataset: DatasetRef) -> tuple[list[int] | None, str]:
-        """(episodes, where the mark came from) for the action-MSE baseline on ``dataset``."""
-        return demonstration_mark(self.demonstrations, dataset.demonstrations)
+    def demonstration_episodes(self, marked: Sequence[int] | None) -> tuple[list[int] | None, str]:
+        """(episodes, where the mark came from) for the action-MSE baseline, given the episodes the
+        dataset's import marked (``DatasetRef.demonstrations``; None: none)."""
+        return demonstration_mark(self.demonstrations, marked)
 
     def catalog_key(self, dataset_key: str) -> str:
         """Key of this D_can's Ψ/baseline rows: a store may hold several D_can of one dataset."""

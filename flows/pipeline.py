@@ -310,7 +310,7 @@ def catalog_stage(store: str, config: PipelineConfig, dataset: DatasetRef, polic
     future = ledger.submit_uncached(aggregate, store=store, dataset_key=config.evaluation.catalog_key(dataset.key),
                                     dataset=dataset, canonical=config.evaluation.canonical,
                                     branches=[trained[p.policy_id] for p in policies],
-                                    demonstrations=config.evaluation.demonstration_episodes(dataset)[0])
+                                    demonstrations=config.evaluation.demonstration_episodes(dataset.demonstrations)[0])
     ledger.settle({"aggregate": future})["aggregate"].unwrap()
     return ledger.summary()
 

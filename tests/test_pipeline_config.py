@@ -75,12 +75,12 @@ def test_the_lstd_preset_and_the_demonstrations_mark_reach_the_pipeline():
     config = parse_config({"successor": {"preset": "lstd", "lstd_features": 128},
                            "evaluation": {"demonstrations": [3, 1]}})
     assert (config.successor.method, config.successor.head, config.successor.lstd_features) == ("lstd", "mean", 128)
-    assert config.evaluation.demonstration_episodes({"demonstrations": [7]}) == ([1, 3], "evaluation.demonstrations")
+    assert config.evaluation.demonstration_episodes([7]) == ([1, 3], "evaluation.demonstrations")
     plain = parse_config({})
     assert plain.selection.rule == "ranking" and plain.successor.method == "td" and not plain.selection.calibrate
     assert parse_config({"selection": {"calibrate": True}}).selection.calibrate
-    assert plain.evaluation.demonstration_episodes({"demonstrations": [7]}) == ([7], "marked at import")
-    assert plain.evaluation.demonstration_episodes({}) == (None, "none marked: every episode")
+    assert plain.evaluation.demonstration_episodes([7]) == ([7], "marked at import")
+    assert plain.evaluation.demonstration_episodes(None) == (None, "none marked: every episode")
 
 
 def test_pca_components_zero_keeps_phi_unreduced():
