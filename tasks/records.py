@@ -75,8 +75,8 @@ class DatasetRef:
 
 
 @dataclass(frozen=True)
-class ActionsRef:
-    """π(s) on every dataset state: a Parquet matrix file and its hash."""
+class _MatrixFile:
+    """A Parquet matrix file the store holds (storage.arrays): where it is and its hash (what it is)."""
 
     path: str
     sha: str
@@ -88,29 +88,21 @@ class ActionsRef:
         return _fields(self)
 
     @classmethod
-    def from_dict(cls, values: Mapping) -> "ActionsRef":
-        return cls(str(values["path"]), str(values["sha"]))
+    def from_dict(cls, values: Mapping):
+        return cls(**values)  # a missing or unknown field raises: the record is refused
 
 
 @dataclass(frozen=True)
-class FeaturesRef:
-    """φ over the dataset's rows: a Parquet matrix file, its hash and width; ``fingerprint``: the
-    encoder's (one view's φ only)."""
+class ActionsRef(_MatrixFile):
+    """π(s) on every dataset state."""
 
-    path: str
-    sha: str
-    dim: int
+
+@dataclass(frozen=True)
+class FeaturesRef(_MatrixFile):
+    """φ over the dataset's rows, ``dim`` wide; ``fingerprint``: the encoder's (one view's φ only)."""
+
+    dim: int = 0
     fingerprint: str = ""
-
-    def content_key(self) -> dict:
-        return {"sha": self.sha}
-
-    def to_dict(self) -> dict:
-        return _fields(self)
-
-    @classmethod
-    def from_dict(cls, values: Mapping) -> "FeaturesRef":
-        return cls(str(values["path"]), str(values["sha"]), int(values["dim"]), str(values.get("fingerprint", "")))
 
 
 @dataclass(frozen=True)
