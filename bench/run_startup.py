@@ -7,12 +7,15 @@ a server that is already running (`pi2vec server`, or the one tests/test_reliabi
 Each variant is a fresh process that starts the server (no UI, in a PREFECT_HOME whose database
 exists, as on a user's second run; with --new-home, an empty one per process, as on a first run),
 imports `flows.pipeline` and waits until the server answers; the variants alternate. The ratios
-are what `pi2vec run` / `add` / `import` save before their flow starts.
+are what `pi2vec run` / `add` / `import` save before their flow starts. With --new-home, one more
+variant: the overlapped start in a new home that holds a copy of an already migrated database
+(what tests/conftest.py's `with_migrated_database` gives the real-process tests).
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import statistics
 import subprocess
 import sys
@@ -27,6 +30,7 @@ STEPS = {
                               "wait_until_healthy(p, api_url(port=port), home / 'server.log', 300)",
     "a running server": "p = None; import flows.pipeline\nassert is_healthy(running)",
 }
+COPIED = "overlapped, database copied"
 
 
 def wall(home: Path, steps: str, running: str) -> float:
@@ -54,9 +58,15 @@ def main() -> None:
         server = start_server(Path(home), port=port, ui=False, timeout=300, die_with_parent=True)
         try:
             wall(Path(shared), STEPS["server, then imports"], "")  # creates the database; not timed
+            variants = dict(STEPS)
+            if args.new_home:
+                variants[COPIED] = STEPS["imports while it boots"]
+                seconds[COPIED] = []
             for _ in range(args.repeats):
-                for name, steps in STEPS.items():
+                for name, steps in variants.items():
                     with tempfile.TemporaryDirectory() as new:
+                        if name == COPIED:
+                            shutil.copyfile(Path(shared) / "prefect.db", Path(new) / "prefect.db")
                         seconds[name].append(wall(Path(new if args.new_home else shared), steps, api_url(port=port)))
         finally:
             stop(server)
@@ -65,6 +75,8 @@ def main() -> None:
         print(f"{name:24s} median {medians[name]:.1f} s over {args.repeats} ({', '.join(f'{v:.1f}' for v in values)})")
     print(f"overlapped / serial: {medians['imports while it boots'] / medians['server, then imports']:.3f}")
     print(f"a running server / overlapped: {medians['a running server'] / medians['imports while it boots']:.3f}")
+    if COPIED in medians:
+        print(f"migrated database copied / empty new home: {medians[COPIED] / medians['imports while it boots']:.3f}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,12 @@
+import atexit
 import faulthandler
+import functools
 import os
+import shutil
 import signal
+import subprocess
 import sys
+import tempfile
 import threading
 import warnings
 from pathlib import Path
@@ -95,6 +100,30 @@ def live_processes():
         except (OSError, ValueError, IndexError):  # gone meanwhile, or not ours to read
             continue
         yield int(proc.name), environ, cmdline, parent
+
+
+@functools.cache
+def migrated_prefect_database() -> Path:
+    """A Prefect database already migrated (`prefect server database upgrade`), made once per session.
+    A server started in a new, empty PREFECT_HOME spends about 13 s migrating its database; tests
+    that start real servers in homes of their own copy this instead. The first run with an empty
+    home (what a fresh clone's `make run` sees) is tested as it is, in tests/test_cache_keys.py."""
+    home = Path(tempfile.mkdtemp(prefix="pi2vec-test-prefect-db-"))
+    atexit.register(shutil.rmtree, home, True)
+    env = {**os.environ, "PREFECT_HOME": str(home)}
+    env.pop("PREFECT_API_URL", None)
+    env.pop("PREFECT_SERVER_DATABASE_CONNECTION_URL", None)
+    subprocess.run([sys.executable, "-m", "prefect", "server", "database", "upgrade", "-y"], env=env,
+                   check=True, capture_output=True, timeout=300)
+    return home / "prefect.db"
+
+
+def with_migrated_database(prefect_home: Path) -> Path:
+    """``prefect_home``, holding a copy of the migrated database unless it has one already."""
+    prefect_home.mkdir(parents=True, exist_ok=True)
+    if not (prefect_home / "prefect.db").exists():
+        shutil.copyfile(migrated_prefect_database(), prefect_home / "prefect.db")
+    return prefect_home
 
 
 def servers_of(prefect_home: str | Path) -> list[str]:

@@ -21,7 +21,7 @@ from prefect.settings import PREFECT_API_URL, temporary_settings
 from deploy.resident import run_due
 from deploy.server import api_url, free_port, start_server, stop, wait_for
 from flows.pipeline import pipeline
-from conftest import save_checkpoint
+from conftest import save_checkpoint, with_migrated_database
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ TINY = ROOT / "tests" / "configs" / "tiny.toml"
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    home = tmp_path_factory.mktemp("prefect-home")
+    home = with_migrated_database(tmp_path_factory.mktemp("prefect-home"))
     port = free_port()
     process = start_server(home, port=port)
     url = api_url(port=port)

@@ -1,7 +1,8 @@
 """Faults injected for real: killed runs, concurrent runs, corrupted data, bad inputs, odd stores.
 
-Each test runs `pi2vec` in its own process (an ephemeral Prefect server each, as a user's
-`pi2vec run` would) and checks what the user sees and what the store holds afterwards.
+Each test runs `pi2vec` in its own process (a temporary Prefect server each, as a user's
+`pi2vec run` would, in a PREFECT_HOME whose database exists, as after a user's first run) and
+checks what the user sees and what the store holds afterwards.
 """
 
 import json
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from conftest import no_server_outlives
+from conftest import no_server_outlives, with_migrated_database
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +27,8 @@ BRANCHES = ZOO * 4  # 2 encoders × 2 variants
 def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Path | None = None) -> subprocess.Popen:
     """`pi2vec run` in its own process group; logs, reports and PREFECT_HOME go to ``workdir``."""
     workdir = workdir or store.parent
-    env = {**os.environ, "PREFECT_HOME": str(workdir / f".prefect-{store.name}")}
+    home = with_migrated_database(workdir / f".prefect-{store.name}")  # a user's home after its first run
+    env = {**os.environ, "PREFECT_HOME": str(home)}
     env.pop("PREFECT_API_URL", None)
     out = open(log or workdir / f"{store.name}.log", "ab")
     process = subprocess.Popen(
@@ -47,7 +49,7 @@ def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: 
     process = start(store, config, log=log, workdir=workdir)
     try:
         process.wait(timeout)
-    except subprocess.TimeoutExpired:  # a hung run must not go on eating the cores of the tests after it
+    except BaseException:  # hung, or the suite interrupted: the run must not go on eating the cores
         os.killpg(process.pid, signal.SIGKILL)
         process.wait(30)
         raise
