@@ -48,7 +48,9 @@ def evaluate(
     ``catalog_key``: which D_can's Ψ and baseline rows to read.
     ``selection``: SelectionConfig fields (interval level, neighbours shown).
     """
-    policies = sorted(policies, key=lambda p: p["policy_id"])  # folds follow rows: any listing order, one answer
+    # Folds follow rows: any listing order gives one answer. Names first: a zoo rebuilt in a fresh store
+    # has other bytes (TorchScript stamps a serialization id), hence other ids, but the same folds.
+    policies = sorted(policies, key=lambda p: (p["name"], p["policy_id"]))
     config = StudyConfig(**{k: evaluation[k] for k in STUDY_FIELDS if k in evaluation})  # else the defaults
     selection_config = SelectionConfig(**(selection or {}))
     check_enough_measured(sum(p["measured_return"] is not None for p in policies), config.folds)  # before any read

@@ -1,5 +1,6 @@
 """Each pipeline task on its own (``task.fn``: no Prefect engine), on tiny inputs."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -205,6 +206,19 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, fea
                             {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
     assert reordered["rows"] == result["rows"] and reordered["ranked_with"] == result["ranked_with"]
     assert reordered["ranking"] == result["ranking"]
+
+    # ... and not their ids: a zoo rebuilt in a fresh store has other bytes, hence other ids, whose
+    # order here is the reverse of the first ids'; the same names and vectors give the same table
+    by_old_id = sorted(range(len(policies)), key=lambda i: policies[i]["policy_id"])
+    new_id = {policies[i]["policy_id"]: f"rebuilt-{len(policies) - rank:02d}" for rank, i in enumerate(by_old_id)}
+    aggregate.fn(store, dataset.key, dataset, CANONICAL,
+                 [dataclasses.replace(b, policy_id=new_id[b.policy_id]) for b in branches])
+    catalog.start_run("run-4", {}, "drawer-open-v3")
+    rebuilt = evaluate.fn(store, "run-4", "drawer-open-v3", dataset, dataset.key,
+                          [{**p, "policy_id": new_id[p["policy_id"]]} for p in policies], labels,
+                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
+    assert rebuilt["rows"] == result["rows"]
+    assert [r["name"] for r in rebuilt["ranking"]] == [r["name"] for r in result["ranking"]]
 
 
 def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset):
