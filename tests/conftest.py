@@ -1,4 +1,5 @@
 import atexit
+import contextlib
 import faulthandler
 import functools
 import os
@@ -155,6 +156,37 @@ def signals_restored(request):
             if handler is not None:  # None: set outside Python, cannot be put back from here
                 signal.signal(sig, handler)
             warnings.warn(f"{request.node.nodeid} left {sig.name} changed; restored")
+
+
+REAL_TIME_POLICIES = (os.SCHED_FIFO, os.SCHED_RR)
+
+
+def real_time_threads() -> list[int]:
+    """This process's threads that run under a real-time scheduling policy."""
+    found = []
+    for tid in map(int, os.listdir("/proc/self/task")):
+        try:
+            if os.sched_getscheduler(tid) in REAL_TIME_POLICIES:
+                found.append(tid)
+        except OSError:  # the thread ended meanwhile
+            pass
+    return found
+
+
+@pytest.fixture(autouse=True)
+def scheduling_restored(request):
+    """No test leaves pytest under a real-time policy; one that does is named in a warning.
+
+    A real-time policy is inherited by every process started later: a library that sets it (SVT-AV1
+    does, run as root) once made every later `pi2vec run` SCHED_FIFO 99, and one busy run then
+    starved both cores and every time limit of the suite."""
+    yield
+    changed = real_time_threads()
+    for tid in changed:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    if changed:
+        warnings.warn(f"{request.node.nodeid} left {len(changed)} thread(s) of pytest real-time scheduled; restored")
 
 
 EXIT_GRACE_SECONDS = 120

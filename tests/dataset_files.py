@@ -3,7 +3,9 @@ Minari dataset (minari's own DataCollector around a gymnasium MuJoCo env that re
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import shutil
 from fractions import Fraction
 from pathlib import Path
@@ -27,6 +29,18 @@ LEROBOT_RGB_OPTIONS = {"g": "2", "crf": "30", "preset": "12", "svtav1-params": "
 LEROBOT_DEPTH_OPTIONS = {"g": "2", "x265-params": "lossless=1:log-level=error"}
 
 
+@contextlib.contextmanager
+def scheduling_kept():
+    """Put this thread's CPU scheduling back afterwards. SVT-AV1, run as root, sets the thread that
+    encodes to SCHED_FIFO 99; every process started from it later inherits that, and one busy
+    FIFO `pi2vec run` then starves the machine (pytest's own time limits included)."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, policy, param)
+
+
 def encode_mp4(path: Path, frames: list[np.ndarray], fps: int, indices: list[int] | None = None,
                codec: str = "libx264") -> None:
     """One MP4 with PyAV; ``indices``: each frame's time in frames (default 0, 1, 2...; a gap = a dropped
@@ -37,7 +51,7 @@ def encode_mp4(path: Path, frames: list[np.ndarray], fps: int, indices: list[int
     av.logging.set_level(av.logging.ERROR)
     path.parent.mkdir(parents=True, exist_ok=True)
     options = {"libsvtav1": LEROBOT_RGB_OPTIONS, "hevc": LEROBOT_DEPTH_OPTIONS}.get(codec, {"crf": "18"})
-    with av.open(str(path), "w") as container:
+    with scheduling_kept(), av.open(str(path), "w") as container:
         stream = container.add_stream(codec, rate=fps, options=dict(options))
         stream.height, stream.width = frames[0].shape[:2]
         stream.pix_fmt = "gray12le" if codec == "hevc" else "yuv420p"

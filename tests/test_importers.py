@@ -14,7 +14,7 @@ import torch
 from typer.testing import CliRunner
 
 from conftest import flat, save_checkpoint
-from dataset_files import frame_pattern, lerobot_episode_arrays, write_lerobot_dataset, write_minari_dataset
+from dataset_files import encode_mp4, frame_pattern, lerobot_episode_arrays, write_lerobot_dataset, write_minari_dataset
 from pi2vec_cli.app import app
 from pi2vec_domains.imported import DatasetImportError
 from storage import importers
@@ -93,6 +93,15 @@ def test_lerobot_import_matches_the_source_and_a_reimport_is_a_cache_hit(lerobot
     assert np.abs(frames[25].astype(int) - expected).mean() < AV1_MEAN_ERROR
     again = import_dataset(tmp_path / "store", "lerobot", lerobot, "robot-again")
     assert again["cached"] and again["key"] == result["key"]
+
+
+def test_writing_an_av1_fixture_leaves_pytest_scheduled_as_before(tmp_path):
+    """SVT-AV1 run as root makes the encoding thread SCHED_FIFO 99, and every process started after it
+    would inherit that (a busy `pi2vec run` at FIFO 99 starves both cores): the writer puts it back."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    encode_mp4(tmp_path / "clip.mp4", [frame_pattern(step, 0, 32) for step in range(4)], 10, codec="libsvtav1")
+    assert (tmp_path / "clip.mp4").stat().st_size > 0
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
 
 
 # Lossy codecs: libsvtav1 at lerobot's crf 30 on these 32x32 patterns gives a mean absolute error of
