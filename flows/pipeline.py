@@ -33,7 +33,7 @@ from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.config import PipelineConfig, encoder_label, load_config
 from flows.policy_files import checkpoint_file, zoo_file
-from pi2vec_core.stopping import stop_on_interrupt
+from pi2vec_core.stopping import request_stop, stop_on_interrupt
 from storage.catalog import Catalog
 from storage.files import ensure_store, sha256_json, store_lock
 from tasks.common import in_store
@@ -89,7 +89,11 @@ class Ledger:
         """Wait for ``futures`` (key -> future); key -> its Outcome."""
         out = {}
         for key, future in futures.items():
-            future.wait()
+            try:
+                future.wait()
+            except BaseException:  # SIGTERM (Prefect's TerminationSignal) or Ctrl-C while we wait: the
+                request_stop()  # workers stop at their next step, else the flow's exit waits for them
+                raise
             name = self.names.get(future.task_run_id, future.task_run_id.hex)
             self.states[name][future.state.name] += 1
             try:

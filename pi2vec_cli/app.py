@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import time
 import warnings
 from pathlib import Path
@@ -14,6 +15,7 @@ from pi2vec_cli.printing import (
     print_failures, print_import_result, print_imported_datasets, print_ranking, print_recommendation, print_removal,
     print_report, print_run_result, print_store_counts,
 )
+from pi2vec_core.stopping import TerminationRequested
 
 CLI_LOADED = time.perf_counter()  # start of the phase breakdown that `--timings` prints
 
@@ -193,10 +195,12 @@ def run_and_print(config: Path, store: Path, reports: Path | None, refresh: bool
     except (ValueError, FileNotFoundError, RuntimeError) as error:  # TemporaryServerError included
         typer.secho(f"pi2vec: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from None
-    except KeyboardInterrupt:
-        typer.secho("pi2vec: interrupted; the run is marked interrupted in the catalog, and every task that "
-                    "finished is cached (the next run resumes from there)", fg=typer.colors.YELLOW, err=True)
-        raise typer.Exit(130) from None
+    except KeyboardInterrupt as interrupt:
+        terminated = isinstance(interrupt, TerminationRequested)
+        typer.secho(f"pi2vec: {'stopped by SIGTERM' if terminated else 'interrupted'}; the run is marked interrupted "
+                    "in the catalog, and every task that finished is cached (the next run resumes from there)",
+                    fg=typer.colors.YELLOW, err=True)
+        raise typer.Exit(128 + (signal.SIGTERM if terminated else signal.SIGINT)) from None
     phases.update(result["stage_seconds"])
     phases["flow run overhead"] = flow_seconds - sum(result["stage_seconds"].values())
     elapsed = time.perf_counter() - started
