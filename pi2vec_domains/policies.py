@@ -191,9 +191,9 @@ def _static_batch_of(program) -> int | None:
 
 def _dict_input_order(program) -> list[str] | None:
     """The keys of a program whose one argument is a dict, in the order it was exported with."""
-    arguments = program.call_spec.in_spec.children_specs[0]  # (args, kwargs) -> args
-    if len(arguments.children_specs) == 1 and arguments.children_specs[0].type is dict:
-        return list(arguments.children_specs[0].context)
+    arguments = program.call_spec.in_spec.child(0)  # (args, kwargs) -> args
+    if arguments.num_children == 1 and arguments.child(0).type is dict:
+        return list(arguments.child(0).context)
     return None
 
 
