@@ -45,6 +45,7 @@ DEFAULT_MODELS = {
     "vit": "vit_base_patch16_224.augreg2_in21k_ft_in1k",
 }
 DEFAULT_WEIGHTS = {"clip": "openai", "vit": "pretrained"}
+PRETRAINED_IMAGE_SIZE = 224  # the input side of the default CLIP and ViT models
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -62,7 +63,9 @@ class EncoderConfig:
       seed: initialisation seed of ``random`` (and of any "none" weights).
       batch_size: images per forward pass.
       num_threads: torch intra-op threads while encoding.
-      image_size: side the images are resized to before the network.
+      image_size: side the images are resized to before the network; None (the default): 224, the
+        input of the pretrained CLIP / ViT models, and for ``random`` the frames' own size (a random
+        network has no preferred size; upsampling 64 px frames to 224 would cost 12x for nothing).
       device: torch device string.
     """
 
@@ -72,13 +75,13 @@ class EncoderConfig:
     seed: int = 0
     batch_size: int = 32
     num_threads: int = 1
-    image_size: int = 224
+    image_size: int | None = None
     device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.name not in ENCODER_NAMES:
             raise ValueError(f"unknown encoder {self.name!r}: choose one of {ENCODER_NAMES}")
-        if self.batch_size <= 0 or self.num_threads <= 0 or self.image_size <= 0:
+        if self.batch_size <= 0 or self.num_threads <= 0 or (self.image_size is not None and self.image_size <= 0):
             raise ValueError("EncoderConfig batch_size, num_threads and image_size must be positive")
 
     @property
@@ -88,6 +91,13 @@ class EncoderConfig:
     @property
     def resolved_weights(self) -> str | None:
         return self.weights or DEFAULT_WEIGHTS.get(self.name)
+
+    @property
+    def resolved_image_size(self) -> int | None:
+        """The side images are resized to; None: as they come."""
+        if self.image_size is not None:
+            return self.image_size
+        return None if self.name == "random" else PRETRAINED_IMAGE_SIZE
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -181,8 +191,8 @@ class TorchImageEncoder:
 
     def preprocess(self, batch: np.ndarray) -> torch.Tensor:
         x = torch.from_numpy(np.ascontiguousarray(batch)).to(self.device).permute(0, 3, 1, 2).float() / 255.0
-        size = self.config.image_size
-        if x.shape[-2:] != (size, size):
+        size = self.config.resolved_image_size
+        if size is not None and x.shape[-2:] != (size, size):
             x = F.interpolate(x, size=(size, size), mode="bicubic", antialias=True, align_corners=False)
         return ((x - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
 
@@ -251,7 +261,7 @@ class ClipEncoder(TorchImageEncoder):
             )
         preprocess = open_clip.get_model_preprocess_cfg(model)
         visual = _ClipVisual(model)
-        output_dim = int(getattr(model.visual, "output_dim", 0)) or _probe_width(visual, config.image_size)
+        output_dim = int(getattr(model.visual, "output_dim", 0)) or _probe_width(visual, config.resolved_image_size)
         super().__init__(config, visual, preprocess["mean"], preprocess["std"], output_dim, f"clip:{model_name}:{_weights_label(weights)}")
 
 

@@ -43,6 +43,16 @@ def test_random_resnet_is_seeded_and_fingerprinted():
     assert first.fingerprint.startswith("random:resnet50:seed0:")
 
 
+def test_a_random_encoder_sees_frames_at_their_own_size_unless_told_and_pretrained_ones_at_224():
+    frames = np.random.default_rng(0).integers(0, 256, (2, 40, 40, 3), dtype=np.uint8)
+    native = build_encoder(EncoderConfig("random", model="resnet18"))
+    assert native.preprocess(frames).shape[-2:] == (40, 40)  # no upsampling of small frames for a random net
+    assert build_encoder(EncoderConfig("random", model="resnet18", image_size=64)).preprocess(frames).shape[-2:] == (64, 64)
+    assert EncoderConfig("clip").resolved_image_size == EncoderConfig("vit").resolved_image_size == 224
+    with pytest.raises(ValueError, match="must be positive"):
+        EncoderConfig("random", image_size=0)
+
+
 @pytest.mark.parametrize(
     "name, width, kwargs",
     [("clip", 512, {}), ("vit", 192, {"model": "vit_tiny_patch16_224.augreg_in21k_ft_in1k"})],
