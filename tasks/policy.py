@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +25,13 @@ from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
 from storage.datasets import input_batches, read_steps
 from storage.files import atomic_file, resolve_in_store, sha256_json, store_relative
+from tasks.progress import task_logger
 from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile, TrainedPsi
 
 
-ACT_BATCH = 256  # rows per forward pass: bounds the decoded frames in memory
+ACT_BATCH = 64  # rows per forward pass: bounds the frames and activations in memory (same actions, bit for bit)
 _TRAINING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
+_ACTING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
 
 
 def training_slot() -> threading.BoundedSemaphore:
@@ -37,7 +41,23 @@ def training_slot() -> threading.BoundedSemaphore:
     return _TRAINING_SLOTS
 
 
-@task(name="act")
+def acting_slot() -> threading.BoundedSemaphore:
+    """At most one policy acts on the dataset per core at a time: the policies stage runs more threads
+    than cores, and each acting policy holds its network, its activations and a batch of frames
+    (14 camera policies side by side peaked at 3.5 GiB, bench/team_add.py)."""
+    return _ACTING_SLOTS
+
+
+def release_freed_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc's malloc_trim). Each worker thread has
+    its own malloc arena, which otherwise keeps the high-water mark of every policy it ran."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass
+
+
+@task(name="act", task_run_name="act-{policy.name}")
 def act(store: str, policy: PolicyFile, dataset: DatasetRef) -> ActionsRef:
     """π(s) on every dataset state, fed exactly the inputs the policy declares (validated on a probe
     batch of the dataset first: a missing camera or a wrong shape fails here, alone).
@@ -45,10 +65,16 @@ def act(store: str, policy: PolicyFile, dataset: DatasetRef) -> ActionsRef:
     The policy's content key holds its ``inputs_key`` (a hash of the sidecar's declared inputs and
     image range), so that editing them recomputes the actions (the checkpoint's bytes did not change)."""
     dataset_path = dataset.directory(store)
-    probe = next(input_batches(dataset_path, dataset.spec.inputs(), PROBE_BATCH, rows=PROBE_BATCH))
-    loaded = load_policy(policy.reference, probe, dataset.spec.action_dim, dataset.spec.action_bounds)
-    chunks = [loaded.act_on(batch) for batch in input_batches(dataset_path, loaded.inputs, ACT_BATCH)]
+    with acting_slot():  # the body runs only on a cache miss
+        started = time.perf_counter()
+        probe = next(input_batches(dataset_path, dataset.spec.inputs(), PROBE_BATCH, rows=PROBE_BATCH))
+        loaded = load_policy(policy.reference, probe, dataset.spec.action_dim, dataset.spec.action_bounds)
+        chunks = [loaded.act_on(batch) for batch in input_batches(dataset_path, loaded.inputs, ACT_BATCH)]
+        del loaded
+    release_freed_memory()
     actions = np.concatenate(chunks)
+    task_logger().info("%s acted on %d dataset states in %.1f s", policy.name, len(actions),
+                          time.perf_counter() - started)
     if not np.isfinite(actions).all():
         raise ValueError(f"policy {policy.reference!r} returned NaN/inf actions on dataset states: the checkpoint is broken")
     suffix = f"-{policy.inputs_key[:12]}" if policy.inputs_key else ""

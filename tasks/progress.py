@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 import re
 
 from prefect import get_run_logger
 from prefect.artifacts import create_progress_artifact, update_progress_artifact
 from prefect.context import TaskRunContext
+
+
+def task_logger() -> logging.Logger | logging.LoggerAdapter:
+    """The task run's logger (terminal and dashboard); a module logger when called through task.fn()."""
+    return get_run_logger() if TaskRunContext.get() is not None else logging.getLogger("pi2vec.tasks")
 
 
 class Progress:

@@ -1,0 +1,228 @@
+"""A team's first big add: 14 camera checkpoints on 17k logged rows, its phases and peak memory.
+
+    .venv/bin/python bench/team_add.py [--work bench-store/team-add] [--episodes 34] [--horizon 500]
+                                       [--policies 14] [--sample 0.5]
+
+What a team does (issue 21 item 3), at the scale a team reported: logs of door-open seen from the
+corner camera at 64 px (34 episodes of 500 steps: the scripted expert with graded action noise,
+the noise-free ones marked as demonstrations), written in the project's Parquet layout and brought
+in with `pi2vec import parquet`; then 14 camera-input CNN checkpoints (.pt2, several widths and
+depths, untrained: this measures cost, not ranking quality) with a returns CSV for all of them,
+and one cold `pi2vec add *.pt2 --returns returns.csv --timings` in a child process.
+
+Printed: the add's phases (its `--timings`), its wall time, and the peak RSS of the add's own
+process and of the largest process in its tree (the temporary Prefect server included), sampled
+from /proc every --sample seconds and checked against the kernel's VmHWM. The logs and
+checkpoints are built once under --work and reused; the store is new on every run.
+Exit status 1 when the add's peak RSS is above 2 GB (the goal).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+TASK, CAMERA, RESOLUTION = "door-open-v3", "corner", 64
+NOISE_LEVELS = (0.0, 0.1, 0.2, 0.4, 0.7, 1.0, 2.0)  # the first: demonstrations; the last: near random
+GOAL_BYTES = 2e9
+
+
+def write_logs(directory: Path, episodes: int, horizon: int) -> int:
+    """Render the logs into ``directory`` (steps.parquet, images/corner.parquet); returns rows."""
+    from pi2vec_domains.metaworld.collection import DatasetConfig, collect_demonstrations
+
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "images").mkdir(exist_ok=True)
+    side = RESOLUTION * RESOLUTION * 3
+    image_schema = pa.schema([("rgb", pa.binary(side))], metadata={"height": str(RESOLUTION), "width": str(RESOLUTION)})
+    steps_writer = images_writer = None
+    index, rows = 0, 0
+    per_level = -(-episodes // len(NOISE_LEVELS))
+    try:
+        for level, noise in enumerate(NOISE_LEVELS):
+            count = min(per_level, episodes - index)
+            if count <= 0:
+                break
+            config = DatasetConfig(tasks=(TASK,), episodes_per_task=count, horizon=horizon, cameras=(CAMERA,),
+                                   resolution=RESOLUTION, action_noise=noise, seed=1_000 + level)
+            for chunk in collect_demonstrations(config):
+                n = len(chunk.states)
+                steps = pa.table({
+                    "episode": np.full(n, index, np.int64),
+                    "observation": pa.FixedSizeListArray.from_arrays(pa.array(chunk.states.astype(np.float32).ravel()),
+                                                                     chunk.states.shape[1]),
+                    "action": pa.FixedSizeListArray.from_arrays(
+                        pa.array(np.clip(chunk.actions, -1, 1).astype(np.float32).ravel()), chunk.actions.shape[1]),
+                    "reward": chunk.rewards.astype(np.float32),
+                    "is_last": chunk.is_last,
+                    "is_demonstration": np.full(n, noise == 0.0),
+                })
+                frames = np.ascontiguousarray(chunk.frames[CAMERA], np.uint8)
+                images = pa.table({"rgb": pa.FixedSizeBinaryArray.from_buffers(
+                    pa.binary(side), n, [None, pa.py_buffer(frames.tobytes())])}, schema=image_schema)
+                steps_writer = steps_writer or pq.ParquetWriter(directory / "steps.parquet", steps.schema)
+                images_writer = images_writer or pq.ParquetWriter(directory / "images" / f"{CAMERA}.parquet",
+                                                                  image_schema, compression="zstd")
+                steps_writer.write_table(steps)
+                images_writer.write_table(images)
+                index, rows = index + 1, rows + n
+                print(f"  episode {index}/{episodes} (noise {noise}): {rows} rows", flush=True)
+    finally:
+        for writer in (steps_writer, images_writer):
+            if writer is not None:
+                writer.close()
+    return rows
+
+
+def write_checkpoints(directory: Path, count: int) -> list[Path]:
+    """``count`` camera CNNs of several widths and depths, exported as .pt2 with their sidecars."""
+    from pi2vec_core.seeding import seeded
+    from pi2vec_domains.metaworld import OBSERVATION_DIM
+    from pi2vec_domains.metaworld.camera_zoo import CameraPolicyNet, export_camera_policy
+
+    shapes = [(channels, depth) for depth in (2, 3, 4) for channels in (8, 16, 32, 64)]
+    paths = []
+    for i in range(count):
+        channels, depth = shapes[i % len(shapes)]
+        path = directory / f"cnn{channels}x{depth}-seed{i}.pt2"
+        if not path.is_file():
+            net = seeded(i, lambda: CameraPolicyNet(CAMERA, channels, depth, np.zeros(OBSERVATION_DIM),
+                                                    np.ones(OBSERVATION_DIM)))
+            export_camera_policy(net.eval(), path, RESOLUTION, {"task": TASK, "camera": CAMERA, "seed": i})
+        paths.append(path)
+    return paths
+
+
+def process_tree(root: int) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    tree, pending = [], [root]
+    while pending:
+        pid = pending.pop()
+        tree.append(pid)
+        pending += children.get(pid, [])
+    return tree
+
+
+def status_bytes(pid: int, field: str) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+class MemorySampler(threading.Thread):
+    """Peak RSS of one process (its VmHWM) and of the largest process in its tree, and its RSS over time."""
+
+    def __init__(self, pid: int, every: float):
+        super().__init__(daemon=True)
+        self.pid, self.every, self.started = pid, every, time.perf_counter()
+        self.own_peak = self.tree_peak = 0
+        self.own_peak_at = 0.0
+        self.samples: list[tuple[float, int]] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.is_set():
+            now = time.perf_counter() - self.started
+            own = status_bytes(self.pid, "VmHWM")
+            if own > self.own_peak:
+                self.own_peak, self.own_peak_at = own, now
+            self.samples.append((now, status_bytes(self.pid, "VmRSS")))
+            self.tree_peak = max([self.tree_peak] + [status_bytes(p, "VmRSS") for p in process_tree(self.pid)])
+            self.done.wait(self.every)
+
+    def peak_per_phase(self, phases: dict[str, float]) -> list[tuple[str, float, int]]:
+        """(phase, seconds, peak RSS sampled in it), the phases laid end to end from the start (their
+        clock starts when the CLI is loaded, a fraction of a second after the process)."""
+        out, start = [], 0.0
+        for name, seconds in phases.items():
+            if name == "total in this process":
+                continue
+            inside = [rss for t, rss in self.samples if start <= t < start + seconds + self.every]
+            out.append((name, seconds, max(inside, default=0)))
+            start += seconds
+        return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, default=REPO / "bench-store" / "team-add")
+    parser.add_argument("--episodes", type=int, default=34)
+    parser.add_argument("--horizon", type=int, default=500)
+    parser.add_argument("--policies", type=int, default=14)
+    parser.add_argument("--image-size", type=int, default=RESOLUTION,
+                        help="the random encoder's input side (its default, 224, upsamples the 64 px frames 12x in pixels)")
+    parser.add_argument("--sample", type=float, default=0.5, help="seconds between memory samples")
+    args = parser.parse_args()
+    logs, checkpoints = args.work / f"logs-{args.episodes}x{args.horizon}", args.work / "checkpoints"
+    if not (logs / "images" / f"{CAMERA}.parquet").is_file():
+        print(f"rendering {args.episodes} episodes x {args.horizon} steps to {logs} (not timed)")
+        shutil.rmtree(logs, ignore_errors=True)
+        write_logs(logs, args.episodes, args.horizon)
+    paths = write_checkpoints(checkpoints, args.policies)
+    returns = args.work / "returns.csv"
+    rng = np.random.default_rng(0)
+    with returns.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["checkpoint", "return"])
+        for path in paths:
+            writer.writerow([str(path), f"{rng.uniform(0, 4000):.1f}"])
+    config = args.work / "team.toml"
+    config.write_text('[dataset]\nimported = "team"\n\n[[encoders]]\nname = "state"\n\n'
+                      f'[[encoders]]\nname = "random"\nmodel = "resnet18"\nimage_size = {args.image_size}\n')
+    store = args.work / "store"
+    shutil.rmtree(store, ignore_errors=True)
+    pi2vec = str(REPO / ".venv" / "bin" / "pi2vec")
+    subprocess.run([pi2vec, "import", "parquet", str(logs), "--name", "team", "--store", str(store)], check=True)
+
+    print(f"\n`pi2vec add` of {len(paths)} checkpoints (cold store, {logs.name})", flush=True)
+    started = time.perf_counter()
+    process = subprocess.Popen([pi2vec, "add", *map(str, paths), "--returns", str(returns), "--config", str(config),
+                                "--store", str(store), "--timings"], cwd=REPO, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    sampler = MemorySampler(process.pid, args.sample)
+    sampler.start()
+    phases = {}
+    for line in process.stdout:
+        print(line, end="", flush=True)
+        if line.startswith("phase seconds: "):
+            phases = json.loads(line.removeprefix("phase seconds: "))
+    status = process.wait()
+    wall = time.perf_counter() - started
+    sampler.done.set()
+    sampler.join()
+    print(f"\nadd: exit {status}, {wall:.1f} s wall")
+    print("phase                          seconds   peak RSS (sampled)")
+    for name, seconds, peak in sampler.peak_per_phase(phases):
+        print(f"  {name:28s} {seconds:8.1f}   {peak / 2**30:5.2f} GiB")
+    print(f"peak RSS of the add's process: {sampler.own_peak / 2**30:.2f} GiB (at {sampler.own_peak_at:.0f} s); "
+          f"largest process of its tree: {sampler.tree_peak / 2**30:.2f} GiB (goal: within 2 GB)")
+    sys.exit(0 if status == 0 and sampler.own_peak <= GOAL_BYTES else 1)
+
+
+if __name__ == "__main__":
+    main()
