@@ -127,6 +127,53 @@ def with_migrated_database(prefect_home: Path) -> Path:
     return prefect_home
 
 
+class SharedServer:
+    """The session's one Prefect server: ``url`` for in-process flows, ``env`` for `pi2vec` processes
+    pointed at it (PREFECT_API_URL set), ``home`` its PREFECT_HOME."""
+
+    def __init__(self, url: str, home: Path):
+        self.url, self.home = url, home
+
+    def env(self, **extra: str) -> dict:
+        return {**os.environ, "PREFECT_API_URL": self.url, "PREFECT_HOME": str(self.home),
+                "PREFECT_SERVER_ANALYTICS_ENABLED": "false", **extra}
+
+
+_SHARED_HOMES: set[str] = set()  # PREFECT_HOMEs of session servers: exempt from the leftover-process check
+
+
+@pytest.fixture(scope="session")
+def prefect_server(tmp_path_factory):
+    """One real Prefect server (`prefect server start` on a migrated database) for every test that runs
+    flows against a server and is not about starting one: a team's `pi2vec server`. Started once
+    instead of a harness per module and a temporary server per `pi2vec run` (about 15 s each)."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    from deploy.server import api_url, free_port, start_server, stop
+
+    home = with_migrated_database(tmp_path_factory.mktemp("shared-prefect-home"))
+    _SHARED_HOMES.add(str(home))
+    port = free_port()
+    process = start_server(home, port=port, ui=False)
+    try:
+        yield SharedServer(api_url(port=port), home)
+        # send queued logs and events while the server is up: at exit Prefect would wait for a gone server
+        APILogWorker.drain_all(timeout=60)
+        EventsWorker.drain_all(timeout=60)
+    finally:
+        stop(process)
+
+
+@pytest.fixture(scope="module")
+def prefect_api(prefect_server):
+    """In-process flows of a module run against the session's server."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    with temporary_settings(updates={PREFECT_API_URL: prefect_server.url}):
+        yield prefect_server
+
+
 def servers_of(prefect_home: str | Path) -> list[str]:
     """PIDs of live Prefect server processes started with this PREFECT_HOME."""
     entry = f"PREFECT_HOME={prefect_home}".encode()
@@ -202,11 +249,14 @@ def pytest_configure(config):
 
 
 def started_by_this_session() -> set[int]:
-    """Live processes whose environment carries this session's mark, less pytest itself and the
-    Prefect servers pytest runs in-process for its own flows (they live as long as the session)."""
+    """Live processes whose environment carries this session's mark, less pytest itself, the Prefect
+    servers pytest runs in-process for its own flows and the session's shared server (they live as
+    long as the session)."""
     mark, me = f"PI2VEC_TEST_SESSION={SESSION}".encode(), os.getpid()
+    shared = {f"PREFECT_HOME={home}".encode() for home in _SHARED_HOMES}
     return {pid for pid, environ, cmdline, parent in live_processes()
-            if pid != me and mark in environ and not (parent == me and b"uvicorn" in cmdline)}
+            if pid != me and mark in environ and not (parent == me and b"uvicorn" in cmdline)
+            and not (b"server" in cmdline and shared & set(environ))}
 
 
 @pytest.fixture(autouse=True)

@@ -2,7 +2,8 @@
 cold machine does not time out.
 
 The edit tests work on a copy of the project, run as CLI processes from that copy, and read
-each run's task states from the copy's DuckDB catalog (``runs.task_states``).
+each run's task states from the copy's DuckDB catalog (``runs.task_states``). The first run starts
+its own temporary Prefect server in an empty home; the edit runs after it use the session's server.
 """
 
 import json
@@ -179,30 +180,31 @@ def test_first_run_with_a_cold_prefect_home_on_busy_cpus_succeeds(first_run, col
     assert not leftover, f"the temporary server outlived the run: pids {leftover}"
 
 
-def test_editing_metaworld_domain_code_reruns_no_train_psi(project, store, first_run, cold_env):
+def test_editing_metaworld_domain_code_reruns_no_train_psi(project, store, first_run, prefect_server):
     envs = project / "pi2vec_domains" / "metaworld" / "envs.py"
     envs.write_text(envs.read_text() + "\n# a comment\n\ndef _added_to_the_domain():\n    return 2\n")
-    states = cli_run(project, store, cold_env)
+    states = cli_run(project, store, prefect_server.env())
     assert completed(states, "collect-dataset") == 1  # the domain's code is in its key ...
     assert completed(states, "train-psi") == 0  # ... and not in ψ's
     assert states["train-psi"].get("Cached", 0) == ZOO * 4
 
 
-def test_editing_the_psi_trainer_reruns_every_train_psi_and_nothing_upstream(project, store, first_run, cold_env):
+def test_editing_the_psi_trainer_reruns_every_train_psi_and_nothing_upstream(project, store, first_run,
+                                                                              prefect_server):
     successor = project / "pi2vec_core" / "successor.py"
     successor.write_text(successor.read_text() + "\n\ndef _added_to_the_trainer():\n    return 3\n")
-    states = cli_run(project, store, cold_env)
+    states = cli_run(project, store, prefect_server.env())
     assert completed(states, "train-psi") == ZOO * 4
     for task in UPSTREAM_OF_PSI:
         assert completed(states, task) == 0, (task, states[task])
 
 
-def test_a_moved_store_is_all_cache_hits(project, store, first_run, cold_env, tmp_path):
+def test_a_moved_store_is_all_cache_hits(project, store, first_run, prefect_server, tmp_path):
     """Cache keys hold no location and results record store-relative paths: move the store, rerun, nothing runs."""
     moved = tmp_path / "moved store"
     shutil.move(store, moved)
     try:
-        states = cli_run(project, moved, cold_env)
+        states = cli_run(project, moved, prefect_server.env())
     finally:
         shutil.move(moved, store)
     for task in UPSTREAM_OF_PSI + ("train-psi", "train-fqe"):

@@ -142,15 +142,7 @@ repeats = 2
 
 
 @pytest.fixture(scope="module")
-def prefect_server():
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
-
-
-@pytest.fixture(scope="module")
-def workspace(tmp_path_factory, prefect_server):
+def workspace(tmp_path_factory, prefect_api):
     """A LeRobot dataset; camera-0 and camera-1 measured in their sidecars, camera-2 to rank; two byte
     copies of camera-0 whose sidecars are bad (a camera the data lacks; not JSON)."""
     from dataset_files import write_lerobot_dataset

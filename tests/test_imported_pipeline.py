@@ -7,7 +7,6 @@ and gets metrics and a ranking of the unmeasured checkpoints, per camera setting
 import json
 
 import pytest
-from prefect.testing.utilities import prefect_test_harness
 from typer.testing import CliRunner
 
 from conftest import flat
@@ -47,10 +46,7 @@ repeats = 2
 """
 
 
-@pytest.fixture(scope="module", autouse=True)
-def prefect_server():
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
+pytestmark = pytest.mark.usefixtures("prefect_api")  # the session's Prefect server (conftest)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Operations with the real parts: a Prefect server on loopback, served deployments, the
+"""Operations with the real parts: a Prefect server on loopback (the session's), served deployments, the
 checkpoint watcher, a schedule, and a Dask LocalCluster. Each test stops what it started.
 """
 
@@ -14,14 +14,11 @@ import pytest
 from prefect import flow
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
-from prefect.events.worker import EventsWorker
-from prefect.logging.handlers import APILogWorker
-from prefect.settings import PREFECT_API_URL, temporary_settings
 
 from deploy.resident import run_due
-from deploy.server import api_url, free_port, start_server, stop, wait_for
+from deploy.server import free_port, stop, wait_for
 from flows.pipeline import pipeline
-from conftest import save_checkpoint, with_migrated_database
+from conftest import save_checkpoint
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,21 +26,9 @@ TINY = ROOT / "tests" / "configs" / "tiny.toml"
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    home = with_migrated_database(tmp_path_factory.mktemp("prefect-home"))
-    port = free_port()
-    process = start_server(home, port=port)
-    url = api_url(port=port)
-    env = {**os.environ, "PREFECT_API_URL": url, "PREFECT_HOME": str(home), "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
-    try:
-        with temporary_settings(updates={PREFECT_API_URL: url}):
-            yield url, env
-            # Send queued logs and events while the server is still up: at interpreter exit,
-            # Prefect would otherwise wait forever for a server that is gone.
-            APILogWorker.drain_all(timeout=60)
-            EventsWorker.drain_all(timeout=60)
-    finally:
-        stop(process)
+def server(prefect_api):
+    """The session's server (conftest): its URL, and the environment of processes that use it."""
+    return prefect_api.url, prefect_api.env()
 
 
 def cli(env, *args, timeout=600):

@@ -1,4 +1,4 @@
-"""The whole pipeline against a real Prefect server (prefect_test_harness), at tiny scale.
+"""The whole pipeline against a real Prefect server (the session's, conftest.prefect_server), at tiny scale.
 
 Incremental by content: after a full run, a new checkpoint runs only its own act / train /
 ψ/FQE tasks (plus the uncached aggregate, evaluate and report); new bytes rerun only that
@@ -12,7 +12,6 @@ import re
 from pathlib import Path
 
 import pytest
-from prefect.testing.utilities import prefect_test_harness
 
 from flows.pipeline import pipeline
 from pi2vec_core.evaluation import METRICS
@@ -25,10 +24,7 @@ TINY = Path(__file__).parent / "configs" / "tiny.toml"
 ZOO = 5
 
 
-@pytest.fixture(scope="module", autouse=True)
-def prefect_server():
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
+pytestmark = pytest.mark.usefixtures("prefect_api")  # the session's Prefect server (conftest)
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,10 @@
 """Faults injected for real: killed runs, concurrent runs, corrupted data, bad inputs, odd stores.
 
-Each test runs `pi2vec` in its own process (a temporary Prefect server each, as a user's
-`pi2vec run` would, in a PREFECT_HOME whose database exists, as after a user's first run) and
-checks what the user sees and what the store holds afterwards.
+Each test runs `pi2vec` in its own process and checks what the user sees and what the store holds
+afterwards. Tests of killed and interrupted runs start a temporary Prefect server per run, as a
+user's `pi2vec run` does (in a PREFECT_HOME whose database exists, as after a user's first run),
+and check that it dies with the run; the others point their runs at the session's server, as a
+team with `pi2vec server` running does (conftest.prefect_server).
 """
 
 import json
@@ -13,9 +15,10 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
-from conftest import no_server_outlives, with_migrated_database
+from conftest import SharedServer, no_server_outlives, with_migrated_database
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,12 +27,18 @@ ZOO = 5
 BRANCHES = ZOO * 4  # 2 encoders × 2 variants
 
 
-def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Path | None = None) -> subprocess.Popen:
-    """`pi2vec run` in its own process group; logs, reports and PREFECT_HOME go to ``workdir``."""
+def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Path | None = None,
+          server: SharedServer | None = None) -> subprocess.Popen:
+    """`pi2vec run` in its own process group; logs, reports and PREFECT_HOME go to ``workdir``.
+    Without ``server`` the run starts a temporary Prefect server of its own."""
     workdir = workdir or store.parent
-    home = with_migrated_database(workdir / f".prefect-{store.name}")  # a user's home after its first run
+    home = workdir / f".prefect-{store.name}"
     env = {**os.environ, "PREFECT_HOME": str(home)}
-    env.pop("PREFECT_API_URL", None)
+    if server is None:
+        with_migrated_database(home)  # a user's home after its first run
+        env.pop("PREFECT_API_URL", None)
+    else:
+        env["PREFECT_API_URL"] = server.url
     out = open(log or workdir / f"{store.name}.log", "ab")
     process = subprocess.Popen(
         [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(config), "--store", str(store),
@@ -43,10 +52,11 @@ def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Pa
     return process
 
 
-def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: float = 600) -> tuple[int, str]:
+def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: float = 600,
+        server: SharedServer | None = None) -> tuple[int, str]:
     workdir = workdir or store.parent
     log = workdir / f"{store.name}-{time.monotonic_ns()}.log"
-    process = start(store, config, log=log, workdir=workdir)
+    process = start(store, config, log=log, workdir=workdir, server=server)
     try:
         process.wait(timeout)
     except BaseException:  # hung, or the suite interrupted: the run must not go on eating the cores
@@ -123,10 +133,10 @@ def test_kill_during_collection_leaves_no_dataset_that_looks_complete(tmp_path):
     assert psi_rows(store) == (BRANCHES, BRANCHES)
 
 
-def test_two_concurrent_runs_on_one_store(tmp_path):
+def test_two_concurrent_runs_on_one_store(tmp_path, prefect_server):
     store = tmp_path / "shared store"
-    first = start(store, log=tmp_path / "a.log")
-    second = start(store, log=tmp_path / "b.log")
+    first = start(store, log=tmp_path / "a.log", server=prefect_server)
+    second = start(store, log=tmp_path / "b.log", server=prefect_server)
     assert first.wait(600) == 0, (tmp_path / "a.log").read_text()[-3000:]
     assert second.wait(600) == 0, (tmp_path / "b.log").read_text()[-3000:]
     assert psi_rows(store) == (BRANCHES, BRANCHES)
@@ -136,9 +146,9 @@ def test_two_concurrent_runs_on_one_store(tmp_path):
     assert "waiting for another pi2vec run" in (tmp_path / "a.log").read_text() + (tmp_path / "b.log").read_text()
 
 
-def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path):
+def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path, prefect_server):
     for name in ("one", "two"):
-        code, log = run(tmp_path / name)
+        code, log = run(tmp_path / name, server=prefect_server)
         assert code == 0, log[-3000:]
 
     def vectors(store):  # keyed by name: torch.jit.save stamps each file with a fresh serialization id
@@ -149,7 +159,7 @@ def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path):
     assert len(one) == BRANCHES and one == two
 
 
-def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path):
+def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path, prefect_server):
     class Net(torch.nn.Module):
         def __init__(self, inputs=39, outputs=4, fill=None):
             super().__init__()
@@ -174,7 +184,7 @@ def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path):
     listed = ", ".join(f'"{p}"' for p in sorted(folder.iterdir()))
     config.write_text(f"checkpoints = [{listed}]\n" + TINY.read_text())  # top level: before any table
     store = tmp_path / "store"
-    code, log = run(store, config)
+    code, log = run(store, config, server=prefect_server)
     assert code == 0, log[-3000:]
     failed = dict(Catalog(store).query("select name, error from policies where status = 'failed'"))
     assert set(failed) == {"not-torchscript", "empty", "truncated", "wrong-shape", "nan", "inf", "other-observation"}
@@ -185,12 +195,12 @@ def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path):
     assert Catalog(store).query("select count(*) from predictions where not measured")[0][0] == 1  # good.pt ranked
 
 
-def test_missing_encoder_weights_fail_that_encoder_only(tmp_path):
+def test_missing_encoder_weights_fail_that_encoder_only(tmp_path, prefect_server):
     config = tmp_path / "config.toml"
     config.write_text(TINY.read_text().replace(
         "[features]", f'[[encoders]]\nname = "clip"\nweights = "{tmp_path}/no/clip.pt"\n\n[features]'))
     store = tmp_path / "store"
-    code, log = run(store, config)
+    code, log = run(store, config, server=prefect_server)
     assert code == 0, log[-3000:]
     assert "no/clip.pt' does not exist" in " ".join(log.split())
     assert psi_rows(store) == (BRANCHES, BRANCHES)  # state and random went on
@@ -198,30 +208,30 @@ def test_missing_encoder_weights_fail_that_encoder_only(tmp_path):
     assert "clip" in report and "does not exist" in report
 
 
-def test_dataset_changed_on_disk_is_detected_and_costs_nothing_else(tmp_path):
+def test_dataset_changed_on_disk_is_detected_and_costs_nothing_else(tmp_path, prefect_server):
     store = tmp_path / "store"
-    code, log = run(store)
+    code, log = run(store, server=prefect_server)
     assert code == 0, log[-3000:]
     before = psi_rows(store)
     steps = next((store / "datasets").glob("*/steps.parquet"))
     data = bytearray(steps.read_bytes())
     data[len(data) // 2] ^= 0x01
     steps.write_bytes(bytes(data))
-    code, log = run(store)
+    code, log = run(store, server=prefect_server)
     assert code == 1
     assert "steps.parquet no longer matches its manifest" in log and "collect the dataset again" in log
     assert psi_rows(store) == before
 
 
-def test_store_paths_read_only_missing_and_with_spaces(tmp_path):
-    code, log = run(tmp_path / "new" / "nested store", workdir=tmp_path)  # missing parents: created
+def test_store_paths_read_only_missing_and_with_spaces(tmp_path, prefect_server):
+    code, log = run(tmp_path / "new" / "nested store", workdir=tmp_path, server=prefect_server)  # missing parents: created
     assert code == 0, log[-3000:]
     readonly = tmp_path / "readonly"
     readonly.mkdir()
     mounted = subprocess.run(["mount", "--bind", "-o", "ro", str(readonly), str(readonly)], capture_output=True)
     target = readonly if mounted.returncode == 0 else Path("/proc/pi2vec-store")  # /proc: read-only for root too
     try:
-        code, log = run(target, workdir=tmp_path)
+        code, log = run(target, workdir=tmp_path, server=prefect_server)
     finally:
         if mounted.returncode == 0:
             subprocess.run(["umount", str(readonly)], check=True)
@@ -231,25 +241,35 @@ def test_store_paths_read_only_missing_and_with_spaces(tmp_path):
     assert "pass --store DIR" in message
 
 
-def test_ctrl_c_during_training_stops_the_run_and_marks_it_interrupted(tmp_path):
+@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm"])
+def test_a_stop_during_training_ends_the_run_and_marks_it_interrupted(tmp_path, stop, request):
+    """Ctrl-C (SIGINT to the terminal's process group; the run's own temporary server must stop too) and
+    SIGTERM to the run's process, as a supervisor stops it (the run points at the session's server)."""
     long_training = {"max_steps = 40": "max_steps = 200000\nearly_stopping_patience = 100000",
                      "hidden_sizes = [16]": "hidden_sizes = [256, 256]"}  # minutes per branch, were it to finish
     config = slow_config(tmp_path, **long_training)
     store = tmp_path / "store"
     log = tmp_path / "run.log"
-    process = start(store, config, log=log)
+    server = request.getfixturevalue("prefect_server") if stop == "sigterm" else None
+    process = start(store, config, log=log, server=server)
     deadline = time.monotonic() + 300
     while "for flow 'training'" not in log.read_text(errors="replace"):
         assert process.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
         time.sleep(0.2)
     time.sleep(2)  # inside the ψ steps
-    os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole process group
+    if stop == "ctrl-c":
+        os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: the whole process group
+    else:
+        os.kill(process.pid, signal.SIGTERM)
     try:
         process.wait(120)  # a hang guard, not a timing: the steps left would take minutes per branch
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
     output = log.read_text(errors="replace")
-    assert process.returncode == 130 and "the run is marked interrupted" in output, output[-3000:]
+    expected = (130, "interrupted") if stop == "ctrl-c" else (143, "stopped by SIGTERM")
+    assert process.returncode == expected[0] and f"{expected[1]}; the run is marked interrupted" in output, \
+        output[-3000:]
     assert Catalog(store).query("select status from runs") == [("interrupted",)]
-    assert not no_server_outlives(process.prefect_home)  # stopped on the way out
+    if server is None:
+        assert not no_server_outlives(process.prefect_home)  # stopped on the way out
