@@ -9,6 +9,7 @@ processes and runs.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import re
 from pathlib import Path
@@ -24,6 +25,16 @@ from tasks.records import content_of
 from tasks.result_records import PlainJSON, StoreResultFiles
 
 RESULTS_DIR = "prefect-results"
+
+
+def release_freed_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc's malloc_trim) after a task's heavy part.
+    Each worker thread has its own malloc arena, which otherwise keeps the high-water mark of every
+    policy, ψ or encoder it ran: 14 camera policies acted side by side peaked at 2.6 GiB without it."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass
 
 
 def task_code_key(context, parameters) -> str:

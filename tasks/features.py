@@ -13,6 +13,7 @@ from pi2vec_core.stopping import raise_if_stop_requested
 from storage.arrays import read_matrix, write_matrix
 from storage.datasets import iter_image_batches, read_manifest, read_steps
 from storage.files import resolve_in_store, sha256_json, store_relative
+from tasks.common import release_freed_memory
 from tasks.progress import Progress
 from tasks.records import DatasetRef, FeaturesRef
 
@@ -45,6 +46,8 @@ def encode_view(store: str, dataset: DatasetRef, encoder: dict, view: str) -> Fe
             progress.update(done)
         phi = np.concatenate(chunks)
         fingerprint = model.fingerprint
+        del model, chunks
+        release_freed_memory()
     sha = write_matrix(out, phi, "phi", {"encoder": fingerprint, "view": view, "dataset": manifest["key"]})
     return FeaturesRef(store_relative(store, out), sha, int(phi.shape[1]), fingerprint)
 

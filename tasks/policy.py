@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import os
 import threading
 import time
@@ -25,6 +24,7 @@ from storage.arrays import read_matrix, write_matrix
 from storage.catalog import Catalog
 from storage.datasets import input_batches, read_steps
 from storage.files import atomic_file, resolve_in_store, sha256_json, store_relative
+from tasks.common import release_freed_memory
 from tasks.progress import task_logger
 from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile, TrainedPsi
 
@@ -46,15 +46,6 @@ def acting_slot() -> threading.BoundedSemaphore:
     than cores, and each acting policy holds its network, its activations and a batch of frames
     (14 camera policies side by side peaked at 3.5 GiB, bench/team_add.py)."""
     return _ACTING_SLOTS
-
-
-def release_freed_memory() -> None:
-    """Give the C heap's free pages back to the system (glibc's malloc_trim). Each worker thread has
-    its own malloc arena, which otherwise keeps the high-water mark of every policy it ran."""
-    try:
-        ctypes.CDLL(None).malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc: nothing to trim
-        pass
 
 
 @task(name="act", task_run_name="act-{policy.name}")
@@ -101,6 +92,7 @@ def train_psi(
         phi = read_matrix(resolve_in_store(store, features.path), "phi")
         result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(resolve_in_store(store, actions.path), "action"),
                                  variant, config, canonical_rows, steps.get("is_terminal"), steps.get("final_step"))
+    release_freed_memory()
     key = sha256_json([features.sha, actions.sha, variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy.policy_id / f"{key}.pt"
     with atomic_file(out) as handle:
@@ -122,6 +114,7 @@ def train_fqe(store: str, policy: PolicyFile, dataset: DatasetRef, actions: Acti
         value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
                                  read_matrix(resolve_in_store(store, actions.path), "action"), config, canonical_rows,
                                  steps.get("is_terminal"), steps.get("final_step"))
+    release_freed_memory()
     return float(value)
 
 

@@ -1,9 +1,9 @@
 """Faults injected for real: killed runs, concurrent runs, corrupted data, bad inputs, odd stores.
 
 Each test runs `pi2vec` in its own process and checks what the user sees and what the store holds
-afterwards. Tests of killed and interrupted runs start a temporary Prefect server per run, as a
-user's `pi2vec run` does (in a PREFECT_HOME whose database exists, as after a user's first run),
-and check that it dies with the run; the others point their runs at the session's server, as a
+afterwards. A run that is killed or interrupted starts a temporary Prefect server, as a user's
+`pi2vec run` does (in a PREFECT_HOME whose database exists, as after a user's first run), and the
+test checks that the server dies with it; every other run points at the session's server, as a
 team with `pi2vec server` running does (conftest.prefect_server).
 """
 
@@ -104,13 +104,13 @@ def slow_config(tmp_path: Path, **replacements: str) -> Path:
     return path
 
 
-def test_kill_during_training_loses_and_duplicates_nothing(tmp_path):
+def test_kill_during_training_loses_and_duplicates_nothing(tmp_path, prefect_server):
     config = slow_config(tmp_path, **{"max_steps = 40": "max_steps = 1500", "hidden_sizes = [16]": "hidden_sizes = [64, 64]"})
     store = tmp_path / "store"
     process = start(store, config)
     kill_when(process, lambda: len(list((store / "sf").glob("*/*.pt"))) >= 3 if (store / "sf").is_dir() else False)
     finished_before = len(list((store / "sf").glob("*/*.pt")))
-    code, log = run(store, config)
+    code, log = run(store, config, server=prefect_server)  # the rerun: not about a temporary server
     assert code == 0, log[-3000:]
     states = latest_states(store)["train-psi"]
     assert states.get("Cached", 0) >= finished_before - 2 >= 1  # (a file or two may be mid-rename at the kill)
@@ -120,7 +120,7 @@ def test_kill_during_training_loses_and_duplicates_nothing(tmp_path):
     assert statuses == {"interrupted": 1, "completed": 1}
 
 
-def test_kill_during_collection_leaves_no_dataset_that_looks_complete(tmp_path):
+def test_kill_during_collection_leaves_no_dataset_that_looks_complete(tmp_path, prefect_server):
     config = slow_config(tmp_path, **{"episodes_per_task = 4": "episodes_per_task = 40"})
     store = tmp_path / "store"
     process = start(store, config)
@@ -128,7 +128,7 @@ def test_kill_during_collection_leaves_no_dataset_that_looks_complete(tmp_path):
     kill_when(process, lambda: datasets.is_dir() and any(p.name.endswith(".tmp") for p in datasets.iterdir()))
     assert not any((p / "manifest.json").exists() for p in datasets.iterdir())  # nothing looks complete
     restored = slow_config(tmp_path, **{"episodes_per_task = 4": "episodes_per_task = 4"})
-    code, log = run(store, restored)
+    code, log = run(store, restored, server=prefect_server)
     assert code == 0, log[-3000:]
     assert psi_rows(store) == (BRANCHES, BRANCHES)
 
