@@ -80,7 +80,7 @@ def _dataset_arrays(store: str, dataset: DatasetRef, canonical: dict):
     return steps, rows
 
 
-@task(name="train-psi")
+@task(name="train-psi", task_run_name="train-psi-{policy.name}-{variant}")
 def train_psi(
     store: str, policy: PolicyFile, dataset: DatasetRef, features: FeaturesRef, actions: ActionsRef,
     variant: str, successor: dict, canonical: dict,
@@ -101,7 +101,7 @@ def train_psi(
                       bool(result.stopped_early))
 
 
-@task(name="train-fqe")
+@task(name="train-fqe", task_run_name="train-fqe-{policy.name}")
 def train_fqe(store: str, policy: PolicyFile, dataset: DatasetRef, actions: ActionsRef,
               successor: dict, canonical: dict) -> float:
     """Scalar FQE baseline: the policy's estimated discounted value over D_can."""
