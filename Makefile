@@ -35,7 +35,7 @@ run: setup
 server: setup
 	$(BIN)/pi2vec server
 
-# A bound on the suite (16-17 min on 2 cores): a hang ends as a failure that shows where it hung
+# A bound on the suite (16-19 min on 2 cores): a hang ends as a failure that shows where it hung
 # (pytest prints the interrupted test's stack and the slowest tests), not as a silent CI timeout.
 # 75 min: a slow machine still finishes, and set-up + 75 min stays inside CI's 90.
 TEST_TIME_LIMIT ?= 75m
