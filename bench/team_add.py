@@ -10,9 +10,9 @@ in with `pi2vec import parquet`; then 14 camera-input CNN checkpoints (.pt2, sev
 depths, untrained: this measures cost, not ranking quality) with a returns CSV for all of them,
 and one cold `pi2vec add *.pt2 --returns returns.csv --timings` in a child process.
 
-Printed: the add's phases (its `--timings`), its wall time, and the peak RSS of the add's own
-process and of the largest process in its tree (the temporary Prefect server included), sampled
-from /proc every --sample seconds and checked against the kernel's VmHWM. The logs and
+Printed: the add's phases (its `--timings`) with the highest RSS sampled from /proc in each
+(every --sample seconds), its wall time, and its peak RSS from wait4() (the largest process of
+its tree, the temporary Prefect server included: that is the add). The logs and
 checkpoints are built once under --work and reused; the store is new on every run.
 Exit status 1 when the add's peak RSS is above 2 GB (the goal).
 """
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -107,23 +108,6 @@ def write_checkpoints(directory: Path, count: int) -> list[Path]:
     return paths
 
 
-def process_tree(root: int) -> list[int]:
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(parent, []).append(int(entry.name))
-    tree, pending = [], [root]
-    while pending:
-        pid = pending.pop()
-        tree.append(pid)
-        pending += children.get(pid, [])
-    return tree
-
-
 def status_bytes(pid: int, field: str) -> int:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -135,25 +119,21 @@ def status_bytes(pid: int, field: str) -> int:
 
 
 class MemorySampler(threading.Thread):
-    """Peak RSS of one process (its VmHWM) and of the largest process in its tree, and its RSS over time."""
+    """One process's RSS over time (the exact peak comes from wait4 when it ends)."""
 
     def __init__(self, pid: int, every: float):
         super().__init__(daemon=True)
         self.pid, self.every, self.started = pid, every, time.perf_counter()
-        self.own_peak = self.tree_peak = 0
-        self.own_peak_at = 0.0
         self.samples: list[tuple[float, int]] = []
         self.done = threading.Event()
 
     def run(self) -> None:
         while not self.done.is_set():
-            now = time.perf_counter() - self.started
-            own = status_bytes(self.pid, "VmHWM")
-            if own > self.own_peak:
-                self.own_peak, self.own_peak_at = own, now
-            self.samples.append((now, status_bytes(self.pid, "VmRSS")))
-            self.tree_peak = max([self.tree_peak] + [status_bytes(p, "VmRSS") for p in process_tree(self.pid)])
+            self.samples.append((time.perf_counter() - self.started, status_bytes(self.pid, "VmRSS")))
             self.done.wait(self.every)
+
+    def peak_at(self) -> float:
+        return max(self.samples, key=lambda sample: sample[1], default=(0.0, 0))[0]
 
     def peak_per_phase(self, phases: dict[str, float]) -> list[tuple[str, float, int]]:
         """(phase, seconds, peak RSS sampled in it), the phases laid end to end from the start (their
@@ -211,7 +191,9 @@ def main() -> None:
         print(line, end="", flush=True)
         if line.startswith("phase seconds: "):
             phases = json.loads(line.removeprefix("phase seconds: "))
-    status = process.wait()
+    _, wait_status, usage = os.wait4(process.pid, 0)
+    status = os.waitstatus_to_exitcode(wait_status)
+    peak = usage.ru_maxrss * 1024  # KiB on Linux: the largest process of the add's tree (the add itself)
     wall = time.perf_counter() - started
     sampler.done.set()
     sampler.join()
@@ -219,9 +201,9 @@ def main() -> None:
     print("phase                          seconds   peak RSS (sampled)")
     for name, seconds, peak in sampler.peak_per_phase(phases):
         print(f"  {name:28s} {seconds:8.1f}   {peak / 2**30:5.2f} GiB")
-    print(f"peak RSS of the add's process: {sampler.own_peak / 2**30:.2f} GiB (at {sampler.own_peak_at:.0f} s); "
-          f"largest process of its tree: {sampler.tree_peak / 2**30:.2f} GiB (goal: within 2 GB)")
-    sys.exit(0 if status == 0 and sampler.own_peak <= GOAL_BYTES else 1)
+    print(f"peak RSS: {peak / 2**30:.2f} GiB ({peak / 1e9:.2f} GB; sampled highest at {sampler.peak_at():.0f} s; "
+          "goal: within 2 GB)")
+    sys.exit(0 if status == 0 and peak <= GOAL_BYTES else 1)
 
 
 if __name__ == "__main__":

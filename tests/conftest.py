@@ -134,9 +134,9 @@ class SharedServer:
     def __init__(self, url: str, home: Path):
         self.url, self.home = url, home
 
-    def env(self, **extra: str) -> dict:
+    def env(self) -> dict:
         return {**os.environ, "PREFECT_API_URL": self.url, "PREFECT_HOME": str(self.home),
-                "PREFECT_SERVER_ANALYTICS_ENABLED": "false", **extra}
+                "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
 
 
 _SHARED_HOMES: set[str] = set()  # PREFECT_HOMEs of session servers: exempt from the leftover-process check
@@ -174,10 +174,14 @@ def prefect_api(prefect_server):
         yield prefect_server
 
 
+def is_server_of(prefect_home: str | Path, environ: list[bytes], cmdline: bytes) -> bool:
+    """Whether a process (its environment entries and command line) is a Prefect server of this home."""
+    return f"PREFECT_HOME={prefect_home}".encode() in environ and b"server" in cmdline
+
+
 def servers_of(prefect_home: str | Path) -> list[str]:
     """PIDs of live Prefect server processes started with this PREFECT_HOME."""
-    entry = f"PREFECT_HOME={prefect_home}".encode()
-    return [str(pid) for pid, environ, cmdline, _ in live_processes() if entry in environ and b"server" in cmdline]
+    return [str(pid) for pid, environ, cmdline, _ in live_processes() if is_server_of(prefect_home, environ, cmdline)]
 
 
 def no_server_outlives(prefect_home: str | Path, timeout: float = 30.0) -> list[str]:
@@ -253,10 +257,9 @@ def started_by_this_session() -> set[int]:
     servers pytest runs in-process for its own flows and the session's shared server (they live as
     long as the session)."""
     mark, me = f"PI2VEC_TEST_SESSION={SESSION}".encode(), os.getpid()
-    shared = {f"PREFECT_HOME={home}".encode() for home in _SHARED_HOMES}
     return {pid for pid, environ, cmdline, parent in live_processes()
             if pid != me and mark in environ and not (parent == me and b"uvicorn" in cmdline)
-            and not (b"server" in cmdline and shared & set(environ))}
+            and not any(is_server_of(home, environ, cmdline) for home in _SHARED_HOMES)}
 
 
 @pytest.fixture(autouse=True)
