@@ -29,7 +29,7 @@ from tasks.progress import task_logger
 from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile, TrainedPsi
 
 
-ACT_BATCH = 64  # rows per forward pass: bounds the frames and activations in memory (same actions, bit for bit)
+ACT_BATCH = 64  # rows per forward pass: bounds frames and activations (same actions as 256 on the nets checked)
 _TRAINING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
 _ACTING_SLOTS = threading.BoundedSemaphore(os.cpu_count() or 2)
 
