@@ -24,28 +24,13 @@ import json
 import time
 from pathlib import Path
 
-from study_common import TASKS, average_table, returns_line, run_setting, setting_config, setting_rows
+from study_common import TASKS, average_table, measure_zoo, returns_line, run_setting, setting_config, setting_rows
 
 from deploy.server import prefect_api
 from pi2vec_domains.metaworld.camera_zoo import CameraZooConfig, make_camera_zoo
-from pi2vec_domains.metaworld.collection import MetaworldSimulator
 
 CAMERAS = ("corner", "corner2", "topview")
 RESOLUTION = 64
-
-
-def measure_zoo(paths: list[Path], task: str, episodes: int, horizon: int) -> None:
-    """Ground truth into each member's sidecar (skipped for members already measured)."""
-    simulator = MetaworldSimulator(task)
-    for path in paths:
-        sidecar = path.with_suffix(".json")
-        values = json.loads(sidecar.read_text())
-        if "measured_return" in values:
-            continue
-        measured = simulator.measure(str(path), episodes, 0, horizon)
-        values.update(measured_return=measured["mean_return"], episode_returns=measured["episode_returns"],
-                      success_rate=measured["success_rate"], rollout={"episodes": episodes, "horizon": horizon})
-        sidecar.write_text(json.dumps(values, indent=1, sort_keys=True))
 
 
 def main() -> None:

@@ -85,6 +85,22 @@ def setting_config(task: str, scale: str, cameras=("corner", "corner2", "topview
     }
 
 
+def measure_zoo(paths: list[Path], task: str, episodes: int, horizon: int) -> None:
+    """Ground truth into each member's sidecar (skipped for members already measured)."""
+    from pi2vec_domains.metaworld.collection import MetaworldSimulator
+
+    simulator = MetaworldSimulator(task)
+    for path in paths:
+        sidecar = path.with_suffix(".json")
+        values = json.loads(sidecar.read_text())
+        if "measured_return" in values:
+            continue
+        measured = simulator.measure(str(path), episodes, 0, horizon)
+        values.update(measured_return=measured["mean_return"], episode_returns=measured["episode_returns"],
+                      success_rate=measured["success_rate"], rollout={"episodes": episodes, "horizon": horizon})
+        sidecar.write_text(json.dumps(values, indent=1, sort_keys=True))
+
+
 def save_random_policy(path: Path, seed: int) -> str:
     """A TorchScript untrained MLP policy made like the zoo's random members (seed 10_000 + ``seed``)."""
     import torch

@@ -31,8 +31,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
+
+from team_logs import write_team_logs
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -40,53 +40,6 @@ sys.path.insert(0, str(REPO))
 TASK, CAMERA, RESOLUTION = "door-open-v3", "corner", 64
 NOISE_LEVELS = (0.0, 0.1, 0.2, 0.4, 0.7, 1.0, 2.0)  # the first: demonstrations; the last: near random
 GOAL_BYTES = 2e9
-
-
-def write_logs(directory: Path, episodes: int, horizon: int) -> int:
-    """Render the logs into ``directory`` (steps.parquet, images/corner.parquet); returns rows."""
-    from pi2vec_domains.metaworld.collection import DatasetConfig, collect_demonstrations
-
-    directory.mkdir(parents=True, exist_ok=True)
-    (directory / "images").mkdir(exist_ok=True)
-    side = RESOLUTION * RESOLUTION * 3
-    image_schema = pa.schema([("rgb", pa.binary(side))], metadata={"height": str(RESOLUTION), "width": str(RESOLUTION)})
-    steps_writer = images_writer = None
-    index, rows = 0, 0
-    per_level = -(-episodes // len(NOISE_LEVELS))
-    try:
-        for level, noise in enumerate(NOISE_LEVELS):
-            count = min(per_level, episodes - index)
-            if count <= 0:
-                break
-            config = DatasetConfig(tasks=(TASK,), episodes_per_task=count, horizon=horizon, cameras=(CAMERA,),
-                                   resolution=RESOLUTION, action_noise=noise, seed=1_000 + level)
-            for chunk in collect_demonstrations(config):
-                n = len(chunk.states)
-                steps = pa.table({
-                    "episode": np.full(n, index, np.int64),
-                    "observation": pa.FixedSizeListArray.from_arrays(pa.array(chunk.states.astype(np.float32).ravel()),
-                                                                     chunk.states.shape[1]),
-                    "action": pa.FixedSizeListArray.from_arrays(
-                        pa.array(np.clip(chunk.actions, -1, 1).astype(np.float32).ravel()), chunk.actions.shape[1]),
-                    "reward": chunk.rewards.astype(np.float32),
-                    "is_last": chunk.is_last,
-                    "is_demonstration": np.full(n, noise == 0.0),
-                })
-                frames = np.ascontiguousarray(chunk.frames[CAMERA], np.uint8)
-                images = pa.table({"rgb": pa.FixedSizeBinaryArray.from_buffers(
-                    pa.binary(side), n, [None, pa.py_buffer(frames.tobytes())])}, schema=image_schema)
-                steps_writer = steps_writer or pq.ParquetWriter(directory / "steps.parquet", steps.schema)
-                images_writer = images_writer or pq.ParquetWriter(directory / "images" / f"{CAMERA}.parquet",
-                                                                  image_schema, compression="zstd")
-                steps_writer.write_table(steps)
-                images_writer.write_table(images)
-                index, rows = index + 1, rows + n
-                print(f"  episode {index}/{episodes} (noise {noise}): {rows} rows", flush=True)
-    finally:
-        for writer in (steps_writer, images_writer):
-            if writer is not None:
-                writer.close()
-    return rows
 
 
 def write_checkpoints(directory: Path, count: int) -> list[Path]:
@@ -162,7 +115,7 @@ def main() -> None:
     if not (logs / "images" / f"{CAMERA}.parquet").is_file():
         print(f"rendering {args.episodes} episodes x {args.horizon} steps to {logs} (not timed)")
         shutil.rmtree(logs, ignore_errors=True)
-        write_logs(logs, args.episodes, args.horizon)
+        write_team_logs(logs, TASK, CAMERA, RESOLUTION, args.episodes, args.horizon, NOISE_LEVELS)
     paths = write_checkpoints(checkpoints, args.policies)
     returns = args.work / "returns.csv"
     rng = np.random.default_rng(0)

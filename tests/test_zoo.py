@@ -7,6 +7,7 @@ import pytest
 
 from pi2vec_domains.metaworld.collection import rollout
 from pi2vec_domains.registry import load_policy
+from pi2vec_domains.metaworld.camera_zoo import TeamMember, TeamZooConfig
 from pi2vec_domains.metaworld.zoo import BCRun, ZooConfig, make_zoo
 from storage.zoo import read_zoo, write_zoo
 
@@ -76,3 +77,49 @@ def test_a_camera_zoo_is_one_family_of_pt2_checkpoints_the_pipeline_and_simulato
     assert [p.stat().st_mtime_ns for p in paths] == mtimes
     measured = MetaworldSimulator("button-press-v3").measure(str(paths[1]), episodes=1, seed=0, max_episode_steps=10)
     assert np.isfinite(measured["mean_return"])
+
+
+def test_a_team_zoo_holds_several_families_built_from_parents_and_resumes(tmp_path):
+    import json
+
+    import torch
+
+    from pi2vec_domains.metaworld.camera_zoo import make_team_zoo
+
+    members = (TeamMember("pool", channels=4, depth=2, episodes=2, steps=20),
+               TeamMember("spatial-noisy", architecture="spatial", channels=4, depth=2, data="noisy", episodes=2,
+                          steps=20, seed=1),
+               TeamMember("pool-tuned", data="noisy", episodes=2, steps=10, seed=2, parent="pool"),
+               TeamMember("pool-degraded", parent="pool", weight_noise=0.5, seed=3),
+               TeamMember("untrained", architecture="spatial", channels=4, depth=2, data="none"))
+    config = TeamZooConfig(task="button-press-v3", camera="topview", resolution=16, demos=2, demo_horizon=20,
+                           members=members)
+    paths = make_team_zoo(config, tmp_path / "zoo")
+    kinds = [json.loads(p.with_suffix(".json").read_text())["kind"] for p in paths]
+    assert kinds == ["behaviour_cloning", "behaviour_cloning", "fine_tune", "degraded", "untrained"]
+    policies = [load_policy(str(p), probe=None) for p in paths]
+    assert len({p.identity for p in policies}) == 5
+    inputs = {"observation.state": torch.rand(8, 39), "observation.images.topview": torch.rand(8, 3, 16, 16)}
+    programs = [torch.export.load(str(p)).module() for p in paths]
+    outputs = [program(inputs) for program in programs]
+    # the fine-tune and the degraded copy start from "pool" and move away from it
+    assert not torch.allclose(outputs[0], outputs[2]) and not torch.allclose(outputs[0], outputs[3])
+    mtimes = [p.stat().st_mtime_ns for p in paths]
+    assert make_team_zoo(config, tmp_path / "zoo") == paths
+    assert [p.stat().st_mtime_ns for p in paths] == mtimes
+    paths[2].unlink()  # a lost fine-tune is rebuilt from its parent, to the same program
+    make_team_zoo(config, tmp_path / "zoo")
+    assert torch.equal(torch.export.load(str(paths[2])).module()(inputs), outputs[2])
+    assert [p.stat().st_mtime_ns for i, p in enumerate(paths) if i != 2] == mtimes[:2] + mtimes[3:]
+
+
+@pytest.mark.parametrize("member, message", [
+    (TeamMember("a", parent="missing", steps=5), "must be an earlier member"),
+    (TeamMember("a", data="none", steps=5), "untrained member"),
+    (TeamMember("a", steps=0), "needs steps > 0"),
+    (TeamMember("a", architecture="vit", steps=5), "architecture must be one of"),
+])
+def test_a_team_zoo_member_that_cannot_be_built_is_named(member, message):
+    with pytest.raises(ValueError, match=message) as error:
+        TeamZooConfig(members=(member,))
+    assert "'a'" in str(error.value)

@@ -10,6 +10,7 @@ step) treat it like any user's camera checkpoint.
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,3 +171,187 @@ def make_camera_zoo(config: CameraZooConfig, directory: Path) -> list[Path]:
 
 def _run_name(run: CameraBCRun) -> str:
     return f"cnn{run.channels}x{run.depth}-ep{run.episodes}-seed{run.seed}"
+
+
+# --- Zoos like a team's: several families, not all cloned on the data the dataset holds ----------
+
+
+class SpatialCameraPolicyNet(CameraPolicyNet):
+    """A second architecture: the conv features pooled to a 4x4 grid and flattened (they keep where
+    things are, which global average pooling throws away), then the same state head."""
+
+    def __init__(self, camera: str, channels: int, depth: int, state_mean: np.ndarray, state_std: np.ndarray):
+        super().__init__(camera, channels, depth, state_mean, state_std)
+        self.grid = nn.AdaptiveAvgPool2d(4)
+        self.head = nn.Sequential(nn.Linear(16 * channels + OBSERVATION_DIM, 64), nn.ReLU(), nn.Linear(64, ACTION_DIM))
+
+    def forward(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+        image = self.grid(self.conv(inputs[self.image_key])).flatten(1)
+        state = (inputs[STATE_INPUT] - self.state_mean) / self.state_std
+        return torch.tanh(self.head(torch.cat([image, state], dim=1)))
+
+
+ARCHITECTURES = {"pool": CameraPolicyNet, "spatial": SpatialCameraPolicyNet}
+
+
+@dataclass(frozen=True)
+class TeamMember:
+    """One checkpoint of a team-like zoo.
+
+    A trained member: ``architecture`` (a key of ARCHITECTURES) of ``channels`` x ``depth``,
+    behaviour-cloned for ``steps`` on the first ``episodes`` of ``data`` ("clean" or "noisy"
+    demonstrations), seed ``seed``. With ``parent`` (another member's name) it starts from that
+    member instead: fine-tuned for ``steps`` on ``data``, or, with ``weight_noise`` > 0 and
+    ``steps`` = 0, a degraded copy whose every weight tensor gets Gaussian noise of that many of its
+    own standard deviations. ``data = "none"``: untrained."""
+
+    name: str
+    architecture: str = "pool"
+    channels: int = 16
+    depth: int = 3
+    data: str = "clean"
+    episodes: int = 10
+    seed: int = 0
+    steps: int = 0
+    parent: str | None = None
+    weight_noise: float = 0.0
+
+
+TEAM_MEMBERS = (
+    # family 1: the global-pool CNN cloned on clean demonstrations, early and late
+    TeamMember("pool16x3-clean-early", steps=100, seed=1),
+    TeamMember("pool16x3-clean-late", steps=1200, seed=1),
+    TeamMember("pool8x2-clean3", channels=8, depth=2, episodes=3, steps=300, seed=0),
+    # family 2: another architecture on other data (noisier demonstrations), and on few clean ones
+    TeamMember("spatial16x3-noisy-early", architecture="spatial", data="noisy", steps=200, seed=2),
+    TeamMember("spatial16x3-noisy-late", architecture="spatial", data="noisy", steps=1000, seed=2),
+    TeamMember("spatial32x2-clean5", architecture="spatial", channels=32, depth=2, episodes=5, steps=600, seed=3),
+    # fine-tunes: a member of one family trained on the other family's data
+    TeamMember("pool16x3-late-tuned-noisy", data="noisy", steps=300, seed=4, parent="pool16x3-clean-late"),
+    TeamMember("spatial16x3-late-tuned-clean", architecture="spatial", steps=300, seed=5,
+               parent="spatial16x3-noisy-late"),
+    # degraded versions of a good policy
+    TeamMember("pool16x3-late-degraded0.1", parent="pool16x3-clean-late", weight_noise=0.1, seed=6),
+    TeamMember("pool16x3-late-degraded0.3", parent="pool16x3-clean-late", weight_noise=0.3, seed=7),
+    TeamMember("pool16x3-late-degraded1", parent="pool16x3-clean-late", weight_noise=1.0, seed=8),
+    # off-family
+    TeamMember("untrained-pool16x3", data="none", seed=9),
+)
+
+
+@dataclass(frozen=True)
+class TeamZooConfig:
+    """A zoo of several families for one (task, camera): two architectures, two demonstration sets
+    (clean: ``demo_noise``; noisy: ``noisy_demo_noise``; both with their own seeds, so no member is
+    cloned on the logs a study ranks it with), fine-tunes across them, degraded copies of a good
+    member and an untrained net."""
+
+    task: str = "assembly-v3"
+    camera: str = "corner"
+    resolution: int = 64
+    demos: int = 10
+    demo_horizon: int = 150
+    demo_noise: float = 0.1
+    noisy_demo_noise: float = 0.5
+    demo_seed: int = 77_001
+    members: tuple[TeamMember, ...] = TEAM_MEMBERS
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+
+    def __post_init__(self) -> None:
+        check_task(self.task)
+        names = [m.name for m in self.members]
+        for i, m in enumerate(self.members):
+            where = f"TeamZooConfig.members[{i}] ({m.name!r})"
+            if m.architecture not in ARCHITECTURES:
+                raise ValueError(f"{where}: architecture must be one of {sorted(ARCHITECTURES)}")
+            if m.data not in ("clean", "noisy", "none") or (m.steps and m.episodes > self.demos):
+                raise ValueError(f"{where}: data must be clean/noisy/none with at most demos={self.demos} episodes")
+            if m.parent is not None and m.parent not in names[:i]:
+                raise ValueError(f"{where}: parent {m.parent!r} must be an earlier member")
+            if m.data == "none" and (m.steps or m.parent or m.weight_noise):
+                raise ValueError(f"{where}: an untrained member (data 'none') has no steps, parent or noise")
+            if m.data != "none" and m.parent is None and (m.steps <= 0 or m.weight_noise):
+                raise ValueError(f"{where}: a member trained from scratch needs steps > 0 and no weight_noise")
+            if m.parent is not None and m.steps <= 0 and m.weight_noise <= 0:
+                raise ValueError(f"{where}: a member with a parent is fine-tuned (steps > 0) or degraded (weight_noise > 0)")
+        if len(set(names)) != len(names):
+            raise ValueError("TeamZooConfig.members: names must be unique")
+
+    def demonstrations(self, data: str) -> DatasetConfig:
+        noisy = data == "noisy"
+        return DatasetConfig(tasks=(self.task,), episodes_per_task=self.demos, horizon=self.demo_horizon,
+                             cameras=(self.camera,), resolution=self.resolution,
+                             action_noise=self.noisy_demo_noise if noisy else self.demo_noise,
+                             seed=self.demo_seed + (1 if noisy else 0))
+
+
+def _bc_steps(model: CameraPolicyNet, episodes: list[EpisodeChunk], member: TeamMember,
+              config: TeamZooConfig) -> None:
+    used = episodes[: member.episodes]
+    frames = np.concatenate([e.frames[config.camera][:-1] for e in used])
+    states = torch.as_tensor(np.concatenate([e.states[:-1] for e in used]))
+    actions = torch.as_tensor(np.clip(np.concatenate([e.actions[:-1] for e in used]), -1, 1), dtype=torch.float32)
+    images = _frames_tensor(frames)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(member.seed)
+    for _ in range(member.steps):
+        index = torch.randint(len(states), (config.batch_size,), generator=generator)
+        loss = (model({model.image_key: images[index], STATE_INPUT: states[index]}) - actions[index]).pow(2).mean()
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+
+
+def build_team_member(member: TeamMember, config: TeamZooConfig, demonstrations: dict[str, list[EpisodeChunk]],
+                      built: dict[str, CameraPolicyNet]) -> CameraPolicyNet:
+    """The member's network (``built``: the members made so far, for parents)."""
+    if member.parent is not None:
+        model = copy.deepcopy(built[member.parent])
+    elif member.data == "none":
+        return seeded(20_000 + member.seed, lambda: ARCHITECTURES[member.architecture](
+            config.camera, member.channels, member.depth, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM))).eval()
+    else:
+        states = np.concatenate([e.states[:-1] for e in demonstrations[member.data][: member.episodes]])
+        std = states.std(0)
+        model = seeded(member.seed, lambda: ARCHITECTURES[member.architecture](
+            config.camera, member.channels, member.depth, states.mean(0), np.where(std > 1e-6, std, 1.0)))
+    if member.weight_noise > 0:
+        generator = torch.Generator().manual_seed(30_000 + member.seed)
+        with torch.no_grad():
+            for name, tensor in model.named_parameters():
+                scale = tensor.std() if tensor.numel() > 1 else tensor.abs()
+                tensor.add_(member.weight_noise * scale * torch.randn(tensor.shape, generator=generator))
+    if member.steps:
+        model.train()
+        _bc_steps(model, demonstrations[member.data], member, config)
+    return model.eval()
+
+
+def make_team_zoo(config: TeamZooConfig, directory: Path) -> list[Path]:
+    """Render both demonstration sets (if any member is missing), build every member in order, export
+    each; returns the .pt2 paths. A resumed build keeps the members already exported; a member whose
+    parent must be rebuilt is rebuilt with it (the members are deterministic)."""
+    directory = Path(directory)
+    paths = [directory / f"{m.name}.pt2" for m in config.members]
+    if all(p.is_file() for p in paths):
+        return paths
+    needed = {m.data for m in config.members if m.steps} - {"none"}
+    demonstrations = {data: list(collect_demonstrations(config.demonstrations(data))) for data in sorted(needed)}
+    built: dict[str, CameraPolicyNet] = {}
+    for member, path in zip(config.members, paths):
+        built[member.name] = build_team_member(member, config, demonstrations, built)
+        if not path.is_file():
+            export_camera_policy(built[member.name], path, config.resolution, {
+                "task": config.task, "camera": config.camera, "kind": _team_kind(member), "architecture":
+                member.architecture, "data": member.data, "steps": member.steps, "parent": member.parent,
+                "weight_noise": member.weight_noise, "seed": member.seed})
+    return paths
+
+
+def _team_kind(member: TeamMember) -> str:
+    if member.data == "none":
+        return "untrained"
+    if member.weight_noise > 0:
+        return "degraded"
+    return "fine_tune" if member.parent else "behaviour_cloning"

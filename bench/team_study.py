@@ -1,0 +1,192 @@
+"""Camera settings with a team's data and a zoo of several families: ψ variants × answer rules (issue 22 item 5).
+
+    .venv/bin/python bench/team_study.py [--settings assembly-v3@corner ...] [--arms mlp lstd]
+                                         [--answers best-joined best-with-baselines] [--store bench-store/team-study]
+                                         [--episodes 30] [--horizon 500] [--table]
+
+Per setting <task>@<camera>:
+  1. logs   --episodes × --horizon steps of <task> seen from <camera> at 64 px: the scripted expert
+            at 6 action-noise levels (0 … 2, the last near random), as many episodes each; the
+            noise-free ones marked as demonstrations. Written in our Parquet layout and imported as
+            `team-<task>-<camera>` (bench/team_logs.py; what `pi2vec import parquet` does).
+  2. zoo    TeamZooConfig's 12 members (pi2vec_domains/metaworld/camera_zoo.py): two architectures,
+            two demonstration sets that are not in the logs, fine-tunes across them, degraded copies
+            of a good member, an untrained net.
+  3. truth  3 seeded rollouts of 150 steps per member, rendering the camera, into the sidecars.
+  4. arms   the pipeline per ψ arm (mlp: the `fast` preset capped at 2,500 steps, the camera
+            study's; lstd: the `lstd` preset, whose FQE is LSTD-Q) × answer rule, in one store: the
+            logs' φ, the policies' actions and action MSE are computed once.
+Every part resumes from the store. Each arm's evaluation is kept as
+<store>/team-study/<task>-<camera>-<arm>-<answer>.json; --table prints the tables of what has run:
+per setting, then the means over the decide and the report settings (the split in docs/RESULTS.md,
+"Issue 22: the team-data camera study", written before any figure of this script).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from study_common import measure_zoo, run_setting
+from team_logs import write_team_logs
+
+from deploy.server import prefect_api
+from pi2vec_core.study import ACTION_MSE, ACTIONS, FQE
+from pi2vec_domains.metaworld.camera_zoo import TeamZooConfig, make_team_zoo
+
+RESOLUTION = 64
+NOISE_LEVELS = (0.0, 0.1, 0.3, 0.6, 1.0, 2.0)
+DECIDE = ("assembly-v3@corner", "assembly-v3@topview", "button-press-v3@corner", "button-press-v3@topview")
+REPORT = ("bin-picking-v3@corner", "drawer-open-v3@corner", "door-open-v3@corner")
+ARMS = {"mlp": {"preset": "fast", "max_steps": 2_500}, "lstd": {"preset": "lstd"}}
+ANSWERS = ("best-joined", "best-with-baselines")
+BASELINES = (ACTIONS, ACTION_MSE, FQE)
+ANSWER_PREFIX = "π2vec answer"
+
+
+def arm_config(dataset: str, checkpoints: list[str], arm: str, answer: str) -> dict:
+    return {
+        "dataset": {"imported": dataset},
+        "zoo": {"enabled": False},
+        "encoders": [{"name": "state"},
+                     {"name": "random", "model": "resnet18", "image_size": RESOLUTION, "batch_size": 64}],
+        "features": {"pca_components": 16, "variants": ["phi", "delta"]},
+        "successor": dict(ARMS[arm]),
+        "evaluation": {"folds": 3, "repeats": 10, "seed": 0, "canonical_seed": 0, "fqe": True, "offline": False,
+                       "answer": answer},
+        "checkpoints": checkpoints,
+    }
+
+
+def prepare_setting(setting: str, store: Path, work: Path, episodes: int, horizon: int) -> tuple[str, list[str], dict]:
+    """Logs imported, zoo built and measured; returns the dataset name, the checkpoints and each part's seconds."""
+    from storage.importers import import_dataset
+
+    task, camera = setting.split("@")
+    name, cost = f"team-{task}-{camera}", {}
+    logs = work / "logs" / f"{task}-{camera}-{episodes}x{horizon}"
+    started = time.perf_counter()
+    if not (logs / "steps.parquet").is_file():
+        write_team_logs(logs, task, camera, RESOLUTION, episodes, horizon, NOISE_LEVELS, seed=5_000)
+    import_dataset(store, "parquet", str(logs), name, lambda rows, seconds: None)
+    cost["logs"] = time.perf_counter() - started
+    started = time.perf_counter()
+    paths = make_team_zoo(TeamZooConfig(task=task, camera=camera, resolution=RESOLUTION),
+                          work / "zoo" / f"{task}-{camera}")
+    cost["zoo"] = time.perf_counter() - started
+    started = time.perf_counter()
+    measure_zoo(paths, task, 3, 150)
+    cost["truth"] = time.perf_counter() - started
+    return name, [str(p) for p in paths], cost
+
+
+def result_path(work: Path, setting: str, arm: str, answer: str) -> Path:
+    return work / f"{setting.replace('@', '-')}-{arm}-{answer}.json"
+
+
+def study(args: argparse.Namespace, work: Path) -> None:
+    costs = json.loads((work / "costs.json").read_text()) if (work / "costs.json").exists() else {}
+    for setting in args.settings:
+        pending = [(arm, answer) for arm in args.arms for answer in args.answers
+                   if not result_path(work, setting, arm, answer).exists()]
+        if not pending:
+            continue
+        dataset, checkpoints, cost = prepare_setting(setting, args.store, work, args.episodes, args.horizon)
+        for arm, answer in pending:
+            started = time.perf_counter()
+            name = f"{setting.replace('@', '-')}-{arm}-{answer}"
+            evaluation = run_setting(name, arm_config(dataset, checkpoints, arm, answer), args.store, work)
+            cost[f"{arm} {answer}"] = time.perf_counter() - started
+            print(f"[{setting}] {arm} {answer}: {time.perf_counter() - started:.0f} s", flush=True)
+            del evaluation
+        costs[setting] = {**costs.get(setting, {}), **{k: round(v) for k, v in cost.items()}}
+        (work / "costs.json").write_text(json.dumps(costs, indent=1))
+
+
+def summary(evaluation: dict) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """representation -> metric -> (mean, low, high) over the CV repeats."""
+    return {r["representation"]: {m: (v["mean"], v.get("low", np.nan), v.get("high", np.nan))
+                                  for m, v in r.items() if isinstance(v, dict) and "mean" in v}
+            for r in evaluation["rows"]}
+
+
+def setting_table(work: Path, setting: str, arms, answers) -> dict[str, dict[str, tuple[float, float, float]]] | None:
+    """One setting's rows of interest, named '<row> [arm]' (baselines that do not depend on ψ once)."""
+    out = {}
+    for arm in arms:
+        for answer in answers:
+            path = result_path(work, setting, arm, answer)
+            if not path.exists():
+                continue
+            rows = summary(json.loads(path.read_text()))
+            for name, metrics in rows.items():
+                if name.startswith(ANSWER_PREFIX):
+                    out[f"answer {answer} [{arm}]"] = metrics
+                elif name in (ACTIONS, ACTION_MSE):
+                    out[name] = metrics
+                elif name == FQE:
+                    out[f"{FQE} [{arm}]"] = metrics
+                elif name.startswith("π2vec "):
+                    out[f"{name} [{arm}]"] = metrics
+    return out or None
+
+
+def fmt(value: tuple[float, float, float]) -> str:
+    mean, low, high = value
+    return f"{mean:.3f}" if not np.isfinite(low) else f"{mean:.3f} ± {(high - low) / 2:.3f}"
+
+
+def print_tables(args: argparse.Namespace, work: Path) -> None:
+    tables = {s: setting_table(work, s, args.arms, args.answers) for s in args.settings}
+    metrics = ("spearman", "regret_at_1", "nmae", "pearson", "mmrv")
+    for setting, rows in tables.items():
+        if rows is None:
+            continue
+        returns = ""
+        for arm in args.arms:
+            path = result_path(work, setting, arm, args.answers[0])
+            if path.exists():
+                values = np.array(json.loads(path.read_text())["values"])
+                returns = f"{len(values)} policies, return {values.mean():.0f} ± {values.std():.0f}"
+                break
+        print(f"\n### {setting} ({returns})\n")
+        print("| row | " + " | ".join(metrics) + " |\n|---|" + "---|" * len(metrics))
+        for name, row in rows.items():
+            print(f"| {name} | " + " | ".join(fmt(row[m]) if m in row else "n/a" for m in metrics) + " |")
+    for group, settings in (("decide", DECIDE), ("report", REPORT)):
+        present = [tables[s] for s in settings if tables.get(s)]
+        if not present:
+            continue
+        names = list(dict.fromkeys(n for rows in present for n in rows))
+        print(f"\n### mean over the {group} settings run ({len(present)} of {len(settings)})\n")
+        print("| row | ρ | regret@1 | ρ − regret@1 | settings |\n|---|---|---|---|---|")
+        for name in names:
+            have = [rows[name] for rows in present if name in rows]
+            rho = np.mean([r["spearman"][0] for r in have])
+            regret = np.mean([r["regret_at_1"][0] for r in have])
+            print(f"| {name} | {rho:.3f} | {regret:.3f} | {rho - regret:.3f} | {len(have)} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--settings", nargs="+", default=list(DECIDE + REPORT))
+    parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    parser.add_argument("--answers", nargs="+", default=list(ANSWERS))
+    parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--horizon", type=int, default=500)
+    parser.add_argument("--store", type=Path, default=Path("bench-store/team-study"))
+    parser.add_argument("--table", action="store_true", help="print the tables of what has run, run nothing")
+    args = parser.parse_args()
+    work = args.store / "team-study"
+    work.mkdir(parents=True, exist_ok=True)
+    if not args.table:
+        with prefect_api():
+            study(args, work)
+    print_tables(args, work)
+
+
+if __name__ == "__main__":
+    main()
