@@ -25,6 +25,8 @@ per setting, then the means over the decide and the report settings (the split i
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
 import time
 from pathlib import Path
@@ -61,26 +63,39 @@ def arm_config(dataset: str, checkpoints: list[str], arm: str, answer: str) -> d
     }
 
 
-def prepare_setting(setting: str, store: Path, work: Path, episodes: int, horizon: int) -> tuple[str, list[str], dict]:
-    """Logs imported, zoo built and measured; returns the dataset name, the checkpoints and each part's seconds."""
-    from storage.importers import import_dataset
+@contextlib.contextmanager
+def setting_lock(work: Path, setting: str):
+    """One process at a time renders a setting's logs and builds its zoo (see --prepare-only)."""
+    path = work / "locks" / setting
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
 
+
+def prepare_setting(setting: str, work: Path, episodes: int, horizon: int) -> tuple[Path, list[str], dict]:
+    """Logs rendered, zoo built and measured; returns the logs, the checkpoints and each part's seconds."""
     task, camera = setting.split("@")
-    name, cost = f"team-{task}-{camera}", {}
+    cost = {}
     logs = work / "logs" / f"{task}-{camera}-{episodes}x{horizon}"
-    started = time.perf_counter()
-    if not (logs / "steps.parquet").is_file():
-        write_team_logs(logs, task, camera, RESOLUTION, episodes, horizon, NOISE_LEVELS, seed=5_000)
-    import_dataset(store, "parquet", str(logs), name, lambda rows, seconds: None)
-    cost["logs"] = time.perf_counter() - started
-    started = time.perf_counter()
-    paths = make_team_zoo(TeamZooConfig(task=task, camera=camera, resolution=RESOLUTION),
-                          work / "zoo" / f"{task}-{camera}")
-    cost["zoo"] = time.perf_counter() - started
-    started = time.perf_counter()
-    measure_zoo(paths, task, 3, 150)
-    cost["truth"] = time.perf_counter() - started
-    return name, [str(p) for p in paths], cost
+    with setting_lock(work, setting):
+        started = time.perf_counter()
+        if not (logs / "steps.parquet").is_file():
+            write_team_logs(logs, task, camera, RESOLUTION, episodes, horizon, NOISE_LEVELS, seed=5_000)
+        cost["logs"] = time.perf_counter() - started
+        started = time.perf_counter()
+        paths = make_team_zoo(TeamZooConfig(task=task, camera=camera, resolution=RESOLUTION),
+                              work / "zoo" / f"{task}-{camera}")
+        cost["zoo"] = time.perf_counter() - started
+        started = time.perf_counter()
+        measure_zoo(paths, task, 3, 150)
+        cost["truth"] = time.perf_counter() - started
+        # each part's cost from the process that did it (a resumed part costs ~0 s)
+        kept = work / "parts" / f"{setting}.json"
+        kept.parent.mkdir(exist_ok=True)
+        before = json.loads(kept.read_text()) if kept.exists() else {}
+        kept.write_text(json.dumps({k: round(max(v, before.get(k, 0))) for k, v in cost.items()}))
+    return logs, [str(p) for p in paths], cost
 
 
 def result_path(work: Path, setting: str, arm: str, answer: str) -> Path:
@@ -88,13 +103,19 @@ def result_path(work: Path, setting: str, arm: str, answer: str) -> Path:
 
 
 def study(args: argparse.Namespace, work: Path) -> None:
+    from storage.importers import import_dataset
+
     costs = json.loads((work / "costs.json").read_text()) if (work / "costs.json").exists() else {}
     for setting in args.settings:
         pending = [(arm, answer) for arm in args.arms for answer in args.answers
                    if not result_path(work, setting, arm, answer).exists()]
         if not pending:
             continue
-        dataset, checkpoints, cost = prepare_setting(setting, args.store, work, args.episodes, args.horizon)
+        logs, checkpoints, cost = prepare_setting(setting, work, args.episodes, args.horizon)
+        if args.prepare_only:
+            continue
+        dataset = "team-" + setting.replace("@", "-")
+        import_dataset(args.store, "parquet", str(logs), dataset, lambda rows, seconds: None)
         for arm, answer in pending:
             started = time.perf_counter()
             name = f"{setting.replace('@', '-')}-{arm}-{answer}"
@@ -168,6 +189,56 @@ def print_tables(args: argparse.Namespace, work: Path) -> None:
             rho = np.mean([r["spearman"][0] for r in have])
             regret = np.mean([r["regret_at_1"][0] for r in have])
             print(f"| {name} | {rho:.3f} | {regret:.3f} | {rho - regret:.3f} | {len(have)} |")
+    print_decision(tables)
+
+
+def below_baselines(rows: dict, answer_row: str, arm: str) -> list[str]:
+    """Where ``answer_row`` is below the best baseline by more than its own interval (ρ or regret@1)."""
+    answer = rows[answer_row]
+    baselines = [rows[n] for n in (ACTIONS, ACTION_MSE, f"{FQE} [{arm}]") if n in rows]
+    out = []
+    rho, rho_low, rho_high = answer["spearman"]
+    best_rho = max(b["spearman"][0] for b in baselines)
+    if rho < best_rho - (rho_high - rho_low) / 2:
+        out.append(f"ρ {rho:.3f} < {best_rho:.3f}")
+    regret, regret_low, regret_high = answer["regret_at_1"]
+    best_regret = min(b["regret_at_1"][0] for b in baselines)
+    if regret > best_regret + (regret_high - regret_low) / 2:
+        out.append(f"regret@1 {regret:.3f} > {best_regret:.3f}")
+    return out
+
+
+def print_decision(tables: dict) -> None:
+    """The rule written in docs/RESULTS.md before the numbers, applied to the decide settings."""
+    present = {s: tables[s] for s in DECIDE if tables.get(s)}
+    if len(present) < len(DECIDE):
+        print(f"\ndecision: {len(present)} of {len(DECIDE)} decide settings have run; no decision yet")
+        return
+
+    def criterion(row: str) -> float | None:
+        if not all(row in rows for rows in present.values()):
+            return None
+        return float(np.mean([rows[row]["spearman"][0] - rows[row]["regret_at_1"][0] for rows in present.values()]))
+
+    default = "answer best-joined [{}]"
+    mlp, lstd = criterion(default.format("mlp")), criterion(default.format("lstd"))
+    if mlp is None or lstd is None:
+        print("\ndecision: both ψ arms with best-joined are needed")
+        return
+    arm = "lstd" if lstd >= mlp else "mlp"
+    print(f"\ndecision, ψ: best-joined's mean ρ − regret@1 is {mlp:.3f} with mlp and {lstd:.3f} with lstd: {arm}")
+    joined, baselines = criterion(default.format(arm)), criterion(f"answer best-with-baselines [{arm}]")
+    if baselines is None:
+        print("decision, answer: best-with-baselines has not run")
+        return
+    failures = {s: below_baselines(rows, f"answer best-with-baselines [{arm}]", arm) for s, rows in present.items()}
+    failures = {s: f for s, f in failures.items() if f}
+    chosen = "best-with-baselines" if baselines > joined and not failures else "best-joined"
+    print(f"decision, answer: best-joined {joined:.3f}, best-with-baselines {baselines:.3f}; "
+          f"best-with-baselines below a baseline beyond its interval on: {failures or 'none'}: {chosen}")
+    for setting, rows in present.items():
+        print(f"  {setting}: the chosen answer below a baseline: "
+              f"{below_baselines(rows, f'answer {chosen} [{arm}]', arm) or 'no'}")
 
 
 def main() -> None:
@@ -179,9 +250,14 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=500)
     parser.add_argument("--store", type=Path, default=Path("bench-store/team-study"))
     parser.add_argument("--table", action="store_true", help="print the tables of what has run, run nothing")
+    parser.add_argument("--prepare-only", action="store_true",
+                        help="render the logs, build and measure the zoos, touch no store (single-threaded: "
+                             "a second process can prepare the next settings while a pipeline runs)")
     args = parser.parse_args()
     work = args.store / "team-study"
     work.mkdir(parents=True, exist_ok=True)
+    if args.prepare_only:
+        return study(args, work)
     if not args.table:
         with prefect_api():
             study(args, work)

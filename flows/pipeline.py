@@ -29,6 +29,7 @@ from uuid import UUID
 from prefect import flow, get_run_logger
 from prefect.client.schemas.objects import State
 from prefect.futures import PrefectFuture
+from prefect.states import Completed
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from flows.config import PipelineConfig, encoder_label, load_config
@@ -36,7 +37,7 @@ from flows.policy_files import checkpoint_file, zoo_file
 from pi2vec_core.stopping import request_stop, stop_on_interrupt
 from storage.catalog import Catalog
 from storage.files import ensure_store, sha256_json, store_lock
-from tasks.common import in_store
+from tasks.common import MISS, in_store, stored_result
 from tasks.data import build_zoo, collect_dataset, measure_return, open_imported, verify
 from tasks.evaluate import evaluate, recommend
 from tasks.features import STATE_VIEW, encode_view, prepare_features
@@ -66,15 +67,29 @@ class Outcome:
         return self.value
 
 
+@dataclass(frozen=True)
+class StoredResult:
+    """A cache hit read from the store without a task run (tasks.common.stored_result)."""
+
+    task: str
+    value: Any
+
+
 @dataclass
 class Ledger:
-    """What each task did in this run: task name -> Counter of final state names (Completed, Cached, Failed)."""
+    """What each task did in this run: task name -> Counter of final state names (Completed, Cached, Failed).
+    A cache hit read from the store without a task run counts as Cached."""
 
     states: dict[str, Counter] = field(default_factory=lambda: defaultdict(Counter))
     names: dict[UUID, str] = field(default_factory=dict)
 
-    def submit(self, task, results_store: str, refresh: bool, /, **kwargs) -> PrefectFuture:
-        """Submit a cached task whose results live in ``results_store``."""
+    def submit(self, task, results_store: str, refresh: bool, /, **kwargs) -> PrefectFuture | StoredResult:
+        """A cached task whose results live in ``results_store``: its stored result when it has one
+        (the dashboard shows a count of them in the stage's log, not a task run each), else submitted."""
+        if not refresh:
+            value = stored_result(task, results_store, kwargs)
+            if value is not MISS:
+                return StoredResult(task.name, value)
         return self._named(in_store(task, results_store).with_options(refresh_cache=refresh).submit(**kwargs), task)
 
     def submit_uncached(self, task, /, **kwargs) -> PrefectFuture:
@@ -87,8 +102,13 @@ class Ledger:
 
     def settle(self, futures: dict) -> dict[Any, Outcome]:
         """Wait for ``futures`` (key -> future); key -> its Outcome."""
-        out = {}
+        out, read_back = {}, Counter()
         for key, future in futures.items():
+            if isinstance(future, StoredResult):
+                self.states[future.task]["Cached"] += 1
+                read_back[future.task] += 1
+                out[key] = Outcome(future.task, Completed(name="Cached"), future.value)
+                continue
             try:
                 future.wait()
             except BaseException:  # SIGTERM (Prefect's TerminationSignal) or Ctrl-C while we wait: the
@@ -100,6 +120,8 @@ class Ledger:
                 out[key] = Outcome(name, future.state, future.result())
             except Exception as error:  # one bad policy must not stop the others
                 out[key] = Outcome(name, future.state, error=error)
+        for name, count in sorted(read_back.items()):
+            get_run_logger().info("%s: %d cached result(s) read from the store, no task run", name, count)
         return out
 
     def summary(self) -> dict[str, dict[str, int]]:

@@ -13,12 +13,15 @@ import ctypes
 import hashlib
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 from dataclasses import dataclass, field
 
 from prefect import Task
 from prefect.cache_policies import CacheKeyFnPolicy, CachePolicy, Inputs
+from prefect.results import ResultRecord
 from prefect.settings import PREFECT_API_URL
+from prefect.utilities.callables import get_call_parameters
 
 from tasks.code_digest import code_digest
 from tasks.records import content_of
@@ -84,6 +87,30 @@ def in_store(task: Task, store: str | Path) -> Task:
         result_serializer=PlainJSON(),
         cache_policy=CONTENT_CACHE,
     )
+
+
+MISS = object()
+
+
+def stored_result(task: Task, store: str | Path, parameters: dict):
+    """What a cache hit of ``task`` on ``parameters`` returns, read straight from the store's records;
+    MISS where Prefect would run the task (no record, an unreadable or untrusted one, an expiry).
+
+    The key is Prefect's own: the same cache policy, on the parameters as Prefect binds them. A task
+    run costs 0.1-0.4 s of server round trips even when it is a cache hit; a lookup costs a file read,
+    so an add that changes one branch does not pay for the others'."""
+    stored = in_store(task, store)
+    try:
+        bound = get_call_parameters(task.fn, (), parameters)
+        key = stored.cache_policy.compute_key(task_ctx=SimpleNamespace(task=stored), inputs=bound, flow_parameters={})
+        if key is None:
+            return MISS
+        record = ResultRecord.deserialize(stored.result_storage.read_path(key), backup_serializer=PlainJSON())
+        if record.metadata.expiration is not None:
+            return MISS
+        return record.result
+    except Exception:  # Prefect treats any failed read as a miss, and so do we: the task run decides
+        return MISS
 
 
 def artifact_key(setting: str, suffix: str) -> str:

@@ -62,12 +62,24 @@ def test_full_run_fills_the_catalog_and_writes_the_report(store, first):
     assert metric_rows == len(METRICS) * len(first["evaluation"]["rows"]) + 1  # and the GP intervals' coverage
 
 
-def test_rerun_is_all_cache_hits(store, first):
+def task_runs_named(prefix: str) -> int:
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import TaskRunFilter, TaskRunFilterName
+
+    with get_client(sync_client=True) as client:
+        return len(client.read_task_runs(task_run_filter=TaskRunFilter(name=TaskRunFilterName(like_=prefix))))
+
+
+def test_rerun_is_all_cache_hits_read_from_the_store_without_task_runs(store, first):
+    before = {prefix: task_runs_named(prefix) for prefix in ("act-", "train-psi-", "train-fqe-")}
     again = run(store)
     for task, states in again["task_states"].items():
         if task not in ("verify-dataset", "register-policies", "record-outcomes", "aggregate", "evaluate", "recommend",
                         "report"):  # these run every time by design
             assert states.get("Completed", 0) == 0, (task, states)
+    assert counts(again, "train-psi") == (0, ZOO * 4)
+    # a cache hit is a file read in the flow, not a task run on the server (0.1-0.4 s of round trips each)
+    assert {prefix: task_runs_named(prefix) for prefix in before} == before
 
 
 def test_a_crafted_or_truncated_cache_record_is_a_miss_and_never_runs(store, first, tmp_path):
