@@ -98,8 +98,11 @@ def prepare_setting(setting: str, work: Path, episodes: int, horizon: int) -> tu
     return logs, [str(p) for p in paths], cost
 
 
+TAG = ""  # --tag: results of a later code version kept beside the first ones
+
+
 def result_path(work: Path, setting: str, arm: str, answer: str) -> Path:
-    return work / f"{setting.replace('@', '-')}-{arm}-{answer}.json"
+    return work / f"{setting.replace('@', '-')}-{arm}-{answer}{TAG}.json"
 
 
 def study(args: argparse.Namespace, work: Path) -> None:
@@ -118,7 +121,7 @@ def study(args: argparse.Namespace, work: Path) -> None:
         import_dataset(args.store, "parquet", str(logs), dataset, lambda rows, seconds: None)
         for arm, answer in pending:
             started = time.perf_counter()
-            name = f"{setting.replace('@', '-')}-{arm}-{answer}"
+            name = result_path(work, setting, arm, answer).stem
             evaluation = run_setting(name, arm_config(dataset, checkpoints, arm, answer), args.store, work)
             cost[f"{arm} {answer}"] = time.perf_counter() - started
             print(f"[{setting}] {arm} {answer}: {time.perf_counter() - started:.0f} s", flush=True)
@@ -250,10 +253,14 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=500)
     parser.add_argument("--store", type=Path, default=Path("bench-store/team-study"))
     parser.add_argument("--table", action="store_true", help="print the tables of what has run, run nothing")
+    parser.add_argument("--tag", default="", help="suffix of the result files (a rerun of the evaluation with "
+                        "other code, kept beside the first results; --table reads the tagged ones)")
     parser.add_argument("--prepare-only", action="store_true",
                         help="render the logs, build and measure the zoos, touch no store (single-threaded: "
                              "a second process can prepare the next settings while a pipeline runs)")
     args = parser.parse_args()
+    global TAG
+    TAG = f"-{args.tag}" if args.tag else ""
     work = args.store / "team-study"
     work.mkdir(parents=True, exist_ok=True)
     if args.prepare_only:
