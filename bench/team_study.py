@@ -126,7 +126,8 @@ def study(args: argparse.Namespace, work: Path) -> None:
             cost[f"{arm} {answer}"] = time.perf_counter() - started
             print(f"[{setting}] {arm} {answer}: {time.perf_counter() - started:.0f} s", flush=True)
             del evaluation
-        costs[setting] = {**costs.get(setting, {}), **{k: round(v) for k, v in cost.items()}}
+        before = costs.get(setting, {})  # the run that did the work keeps its figure (a resumed part costs ~0 s)
+        costs[setting] = {**before, **{k: round(max(v, before.get(k, 0))) for k, v in cost.items()}}
         (work / "costs.json").write_text(json.dumps(costs, indent=1))
 
 
