@@ -24,7 +24,6 @@ from pi2vec_core.evaluation import (
     predict_returns,
     score_predictions,
     select_representation,
-    spearman,
 )
 from pi2vec_core.uncertainty import MIN_POLICIES_TO_FIT, Evidence, GPConfig, Posterior, posterior
 
@@ -274,14 +273,11 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
 
 def gp_mean_ranks(post: Posterior, features: np.ndarray, values: np.ndarray, alpha: float) -> bool:
     """Whether the GP's mean, not the ridge, predicts the returns: only while its signal explains most
-    of the measured returns (``Posterior.signal_dominates``) and its leave-one-out predictions on the
-    measured policies are neither further from the returns (squared error) nor ranked worse
-    (Spearman ρ) than the ridge's (the ridge refitted without each policy in turn).
+    of the measured returns (``Posterior.signal_dominates``) and its leave-one-out squared error on the
+    measured policies is not above the ridge's (the ridge refitted without each policy in turn).
 
     A flat GP (a short length scale fitted to returns that carry no signal, or a noise term fitted to
-    a heavy tail) reverts to the mean away from the measured policies and would rank by noise. On a
-    1-d estimate with a heavy tail (the action MSE of untrained nets) the GP can fit the tail well
-    and flatten the rest: a small squared error, a ranking by noise; hence the ranking test.
+    a heavy tail) reverts to the mean away from the measured policies and would rank by noise.
 
     Args:
       post: the GP posterior fitted on the measured policies (``features``, ``values``, in order).
@@ -292,10 +288,7 @@ def gp_mean_ranks(post: Posterior, features: np.ndarray, values: np.ndarray, alp
     regression = RegressionConfig(alpha=alpha)
     ridge = np.array([values[i] - predict_returns(np.delete(features, i, 0), np.delete(values, i), features[i:i + 1],
                                                   regression)[0] for i in range(len(values))])
-    if float(np.mean(post.loo_residuals**2)) > float(np.mean(ridge**2)):
-        return False
-    gp_rho, ridge_rho = (spearman(values, values - residuals) for residuals in (post.loo_residuals, ridge))
-    return bool(gp_rho >= ridge_rho)  # flat predictions have ρ 0 (pi2vec_core.evaluation.spearman)
+    return float(np.mean(post.loo_residuals**2)) <= float(np.mean(ridge**2))
 
 
 def rank_new_policies(

@@ -75,8 +75,8 @@ def predictor_phrase(configured: str, ranking: list[dict]) -> str:
     if used == "gp":
         return "the GP's posterior mean"
     if configured == "gp":
-        return ("ridge regression: the GP mean was not used, as on the measured policies it predicted or ranked "
-                "no better than the ridge left-one-out, or its noise term explains most of their variance "
+        return ("ridge regression: the GP mean was not used, as on the measured policies it predicted no better "
+                "than the ridge left-one-out, or its noise term explains most of their variance "
                 f"({ranking[0]['gp_noise_fraction']:.0%} here)")
     return "ridge regression"
 

@@ -223,23 +223,3 @@ def test_a_setting_snapshot_gives_one_answer_its_ranking_and_next_agree():
     with pytest.raises(ValueError, match="2 measured policies cannot be split into 3 folds"):
         answer_setting(snapshot_of("task", ids, ids, np.array([1, 1] + [0] * 10), returns, None, actions, psi,
                                    "best-joined"), study, selection)
-
-
-def test_the_gp_mean_is_not_used_where_it_ranks_the_measured_policies_worse_than_the_ridge():
-    from sklearn.gaussian_process.kernels import WhiteKernel
-
-    from pi2vec_core.study import gp_mean_ranks
-    from pi2vec_core.uncertainty import Posterior
-
-    # returns linear in a 1-d feature, in close pairs: the ridge's leave-one-out predictions keep their order
-    features = np.array([0.0, 0.1, 2.0, 2.1, 4.0, 4.1])[:, None]
-    values = 10.0 * features[:, 0]
-
-    def fitted(loo_predictions):
-        return Posterior(mean=np.zeros(6), std=np.ones(6), white_variance=0.0, kernel=WhiteKernel(),
-                         noise_fraction=0.1, loo_residuals=values - np.asarray(loo_predictions, dtype=float))
-
-    # 7× closer to the returns than the ridge (squared error 0.36 against 2.58), yet each pair swapped
-    assert not gp_mean_ranks(fitted([0.6, 0.4, 20.6, 20.4, 40.6, 40.4]), features, values, alpha=1.0)
-    assert gp_mean_ranks(fitted([0.2, 0.8, 20.2, 20.8, 40.2, 40.8]), features, values, alpha=1.0)  # in order
-    assert not gp_mean_ranks(fitted(np.full(6, 20.5)), features, values, alpha=1.0)  # flat: ranks nothing
