@@ -123,7 +123,7 @@ def study(args: argparse.Namespace, work: Path) -> None:
             started = time.perf_counter()
             name = result_path(work, setting, arm, answer).stem
             evaluation = run_setting(name, arm_config(dataset, checkpoints, arm, answer), args.store, work)
-            cost[f"{arm} {answer}"] = time.perf_counter() - started
+            cost[f"{arm} {answer}{TAG}"] = time.perf_counter() - started
             print(f"[{setting}] {arm} {answer}: {time.perf_counter() - started:.0f} s", flush=True)
             del evaluation
         before = costs.get(setting, {})  # the run that did the work keeps its figure (a resumed part costs ~0 s)
@@ -201,13 +201,17 @@ def below_baselines(rows: dict, answer_row: str, arm: str) -> list[str]:
     answer = rows[answer_row]
     baselines = [rows[n] for n in (ACTIONS, ACTION_MSE, f"{FQE} [{arm}]") if n in rows]
     out = []
-    rho, rho_low, rho_high = answer["spearman"]
-    best_rho = max(b["spearman"][0] for b in baselines)
-    if rho < best_rho - (rho_high - rho_low) / 2:
+    if not baselines:
+        return ["no baseline rows"]
+
+    def half(value):  # a row without an interval is held to its mean
+        return float(np.nan_to_num((value[2] - value[1]) / 2))
+
+    rho, best_rho = answer["spearman"][0], max(b["spearman"][0] for b in baselines)
+    if rho < best_rho - half(answer["spearman"]):
         out.append(f"ρ {rho:.3f} < {best_rho:.3f}")
-    regret, regret_low, regret_high = answer["regret_at_1"]
-    best_regret = min(b["regret_at_1"][0] for b in baselines)
-    if regret > best_regret + (regret_high - regret_low) / 2:
+    regret, best_regret = answer["regret_at_1"][0], min(b["regret_at_1"][0] for b in baselines)
+    if regret > best_regret + half(answer["regret_at_1"]):
         out.append(f"regret@1 {regret:.3f} > {best_regret:.3f}")
     return out
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from prefect import Task
 from prefect.cache_policies import CacheKeyFnPolicy, CachePolicy, Inputs
 from prefect.results import ResultRecord
-from prefect.settings import PREFECT_API_URL, get_current_settings
+from prefect.settings import PREFECT_API_URL
 from prefect.utilities.callables import get_call_parameters
 
 from tasks.code_digest import code_digest
@@ -99,15 +99,13 @@ def stored_result(task: Task, store: str | Path, parameters: dict):
     The key is Prefect's own: the same cache policy, on the parameters as Prefect binds them. A task
     run costs 0.1-0.4 s of server round trips even when it is a cache hit; a lookup costs a file read,
     so an add that changes one branch does not pay for the others'."""
-    if get_current_settings().tasks.refresh_cache:  # PREFECT_TASKS_REFRESH_CACHE: Prefect would run it
-        return MISS
     stored = in_store(task, store)
     try:
         bound = get_call_parameters(task.fn, (), parameters)
         key = stored.cache_policy.compute_key(task_ctx=SimpleNamespace(task=stored), inputs=bound, flow_parameters={})
         if key is None:
             return MISS
-        record = ResultRecord.deserialize(stored.result_storage.read_path(key), backup_serializer=PlainJSON())
+        record = ResultRecord.deserialize(stored.result_storage.read_path(key))  # as Prefect's exists() reads it
         if record.metadata.expiration is not None:
             return MISS
         return record.result

@@ -89,8 +89,8 @@ def test_a_team_zoo_holds_several_families_built_from_parents_and_resumes(tmp_pa
     members = (TeamMember("pool", channels=4, depth=2, episodes=2, steps=20),
                TeamMember("spatial-noisy", architecture="spatial", channels=4, depth=2, data="noisy", episodes=2,
                           steps=20, seed=1),
-               TeamMember("pool-tuned", data="noisy", episodes=2, steps=10, seed=2, parent="pool"),
-               TeamMember("pool-degraded", parent="pool", weight_noise=0.5, seed=3),
+               TeamMember("pool-tuned", channels=4, depth=2, data="noisy", episodes=2, steps=10, seed=2, parent="pool"),
+               TeamMember("pool-degraded", channels=4, depth=2, parent="pool", weight_noise=0.5, seed=3),
                TeamMember("untrained", architecture="spatial", channels=4, depth=2, data="none"))
     config = TeamZooConfig(task="button-press-v3", camera="topview", resolution=16, demos=2, demo_horizon=20,
                            members=members)
@@ -107,7 +107,8 @@ def test_a_team_zoo_holds_several_families_built_from_parents_and_resumes(tmp_pa
     mtimes = [p.stat().st_mtime_ns for p in paths]
     assert make_team_zoo(config, tmp_path / "zoo") == paths
     assert [p.stat().st_mtime_ns for p in paths] == mtimes
-    paths[2].unlink()  # a lost fine-tune is rebuilt from its parent, to the same program
+    paths[2].with_suffix(".json").unlink()  # a fine-tune without its sidecar (killed mid-export) is rebuilt,
+    paths[2].unlink()  # from its parent, to the same program
     make_team_zoo(config, tmp_path / "zoo")
     assert torch.equal(torch.export.load(str(paths[2])).module()(inputs), outputs[2])
     assert [p.stat().st_mtime_ns for i, p in enumerate(paths) if i != 2] == mtimes[:2] + mtimes[3:]
@@ -123,3 +124,9 @@ def test_a_team_zoo_member_that_cannot_be_built_is_named(member, message):
     with pytest.raises(ValueError, match=message) as error:
         TeamZooConfig(members=(member,))
     assert "'a'" in str(error.value)
+
+
+def test_a_team_zoo_copy_that_changes_its_parents_shape_is_named():
+    with pytest.raises(ValueError, match=r"'copy'.*keeps its parent's architecture, channels and depth \(pool, 8, 2\)"):
+        TeamZooConfig(members=(TeamMember("parent", channels=8, depth=2, steps=5),
+                               TeamMember("copy", parent="parent", weight_noise=0.1)))

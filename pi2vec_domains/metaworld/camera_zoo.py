@@ -269,6 +269,11 @@ class TeamZooConfig:
                 raise ValueError(f"{where}: data must be clean/noisy/none with at most demos={self.demos} episodes")
             if m.parent is not None and m.parent not in names[:i]:
                 raise ValueError(f"{where}: parent {m.parent!r} must be an earlier member")
+            parent = next((p for p in self.members if p.name == m.parent), None)
+            if parent is not None and (m.architecture, m.channels, m.depth) != (
+                    parent.architecture, parent.channels, parent.depth):
+                raise ValueError(f"{where}: a fine-tune or degraded copy keeps its parent's architecture, channels "
+                                 f"and depth ({parent.architecture}, {parent.channels}, {parent.depth})")
             if m.data == "none" and (m.steps or m.parent or m.weight_noise):
                 raise ValueError(f"{where}: an untrained member (data 'none') has no steps, parent or noise")
             if m.data != "none" and m.parent is None and (m.steps <= 0 or m.weight_noise):
@@ -334,14 +339,15 @@ def make_team_zoo(config: TeamZooConfig, directory: Path) -> list[Path]:
     parent must be rebuilt is rebuilt with it (the members are deterministic)."""
     directory = Path(directory)
     paths = [directory / f"{m.name}.pt2" for m in config.members]
-    if all(p.is_file() for p in paths):
+    done = [p.is_file() and p.with_suffix(".json").is_file() for p in paths]  # the sidecar is written last
+    if all(done):
         return paths
     needed = {m.data for m in config.members if m.steps} - {"none"}
     demonstrations = {data: list(collect_demonstrations(config.demonstrations(data))) for data in sorted(needed)}
     built: dict[str, CameraPolicyNet] = {}
-    for member, path in zip(config.members, paths):
+    for member, path, is_done in zip(config.members, paths, done):
         built[member.name] = build_team_member(member, config, demonstrations, built)
-        if not path.is_file():
+        if not is_done:
             export_camera_policy(built[member.name], path, config.resolution, {
                 "task": config.task, "camera": config.camera, "kind": _team_kind(member), "architecture":
                 member.architecture, "data": member.data, "steps": member.steps, "parent": member.parent,
