@@ -102,30 +102,50 @@ def _frames_tensor(frames: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(frames).permute(0, 3, 1, 2).float() / 255.0
 
 
-def train_camera_bc(episodes: list[EpisodeChunk], run: CameraBCRun, config: CameraZooConfig) -> list[tuple[int, nn.Module]]:
-    """MSE behaviour cloning on (frame, state) -> action; a frozen copy at each checkpoint step."""
-    used = episodes[: run.episodes]
-    frames = np.concatenate([e.frames[config.camera][:-1] for e in used])
-    states = np.concatenate([e.states[:-1] for e in used])
-    actions = np.clip(np.concatenate([e.actions[:-1] for e in used]), -1, 1)
+def _bc_arrays(episodes: list[EpisodeChunk], camera: str, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames, states and actions (clipped to [-1, 1]) of the first ``count`` episodes, without each
+    episode's last step."""
+    used = episodes[:count]
+    return (np.concatenate([e.frames[camera][:-1] for e in used]), np.concatenate([e.states[:-1] for e in used]),
+            np.clip(np.concatenate([e.actions[:-1] for e in used]), -1, 1))
+
+
+def _state_normalisation(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     std = states.std(0)
-    mean, std = states.mean(0), np.where(std > 1e-6, std, 1.0)
-    model = seeded(run.seed, lambda: CameraPolicyNet(config.camera, run.channels, run.depth, mean, std))
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    generator = torch.Generator().manual_seed(run.seed)
+    return states.mean(0), np.where(std > 1e-6, std, 1.0)
+
+
+def _bc_steps(model: CameraPolicyNet, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], steps: int, seed: int,
+              config, after_step=lambda step: None) -> None:
+    """``steps`` Adam steps of MSE behaviour cloning on (frame, state) -> action, batches drawn with
+    ``seed``; ``config`` gives batch_size and learning_rate; ``after_step(step)`` after each."""
+    frames, states, actions = arrays
     images, x, y = _frames_tensor(frames), torch.as_tensor(states), torch.as_tensor(actions, dtype=torch.float32)
-    saved, targets = [], sorted(set(run.checkpoints))
-    for step in range(1, targets[-1] + 1):
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(seed)
+    for step in range(1, steps + 1):
         index = torch.randint(len(x), (config.batch_size,), generator=generator)
-        prediction = model({model.image_key: images[index], STATE_INPUT: x[index]})
-        loss = (prediction - y[index]).pow(2).mean()
+        loss = (model({model.image_key: images[index], STATE_INPUT: x[index]}) - y[index]).pow(2).mean()
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
+        after_step(step)
+
+
+def train_camera_bc(episodes: list[EpisodeChunk], run: CameraBCRun, config: CameraZooConfig) -> list[tuple[int, nn.Module]]:
+    """MSE behaviour cloning on (frame, state) -> action; a frozen copy at each checkpoint step."""
+    arrays = _bc_arrays(episodes, config.camera, run.episodes)
+    mean, std = _state_normalisation(arrays[1])
+    model = seeded(run.seed, lambda: CameraPolicyNet(config.camera, run.channels, run.depth, mean, std))
+    saved, targets = [], sorted(set(run.checkpoints))
+
+    def keep(step: int) -> None:
         if step in targets:
             frozen = CameraPolicyNet(config.camera, run.channels, run.depth, mean, std)
             frozen.load_state_dict(model.state_dict())
             saved.append((step, frozen.eval()))
+
+    _bc_steps(model, arrays, targets[-1], run.seed, config, keep)
     return saved
 
 
@@ -291,23 +311,6 @@ class TeamZooConfig:
                              seed=self.demo_seed + (1 if noisy else 0))
 
 
-def _bc_steps(model: CameraPolicyNet, episodes: list[EpisodeChunk], member: TeamMember,
-              config: TeamZooConfig) -> None:
-    used = episodes[: member.episodes]
-    frames = np.concatenate([e.frames[config.camera][:-1] for e in used])
-    states = torch.as_tensor(np.concatenate([e.states[:-1] for e in used]))
-    actions = torch.as_tensor(np.clip(np.concatenate([e.actions[:-1] for e in used]), -1, 1), dtype=torch.float32)
-    images = _frames_tensor(frames)
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    generator = torch.Generator().manual_seed(member.seed)
-    for _ in range(member.steps):
-        index = torch.randint(len(states), (config.batch_size,), generator=generator)
-        loss = (model({model.image_key: images[index], STATE_INPUT: states[index]}) - actions[index]).pow(2).mean()
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
-
-
 def build_team_member(member: TeamMember, config: TeamZooConfig, demonstrations: dict[str, list[EpisodeChunk]],
                       built: dict[str, CameraPolicyNet]) -> CameraPolicyNet:
     """The member's network (``built``: the members made so far, for parents)."""
@@ -317,10 +320,9 @@ def build_team_member(member: TeamMember, config: TeamZooConfig, demonstrations:
         return seeded(20_000 + member.seed, lambda: ARCHITECTURES[member.architecture](
             config.camera, member.channels, member.depth, np.zeros(OBSERVATION_DIM), np.ones(OBSERVATION_DIM))).eval()
     else:
-        states = np.concatenate([e.states[:-1] for e in demonstrations[member.data][: member.episodes]])
-        std = states.std(0)
+        mean, std = _state_normalisation(_bc_arrays(demonstrations[member.data], config.camera, member.episodes)[1])
         model = seeded(member.seed, lambda: ARCHITECTURES[member.architecture](
-            config.camera, member.channels, member.depth, states.mean(0), np.where(std > 1e-6, std, 1.0)))
+            config.camera, member.channels, member.depth, mean, std))
     if member.weight_noise > 0:
         generator = torch.Generator().manual_seed(30_000 + member.seed)
         with torch.no_grad():
@@ -329,7 +331,8 @@ def build_team_member(member: TeamMember, config: TeamZooConfig, demonstrations:
                 tensor.add_(member.weight_noise * scale * torch.randn(tensor.shape, generator=generator))
     if member.steps:
         model.train()
-        _bc_steps(model, demonstrations[member.data], member, config)
+        _bc_steps(model, _bc_arrays(demonstrations[member.data], config.camera, member.episodes), member.steps,
+                  member.seed, config)
     return model.eval()
 
 
