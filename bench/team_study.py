@@ -1,7 +1,7 @@
 """Camera settings with a team's data and a zoo of several families: ψ variants × answer rules (issue 22 item 5).
 
-    .venv/bin/python bench/team_study.py [--settings assembly-v3@corner ...] [--arms mlp lstd]
-                                         [--answers best-joined best-with-baselines] [--store bench-store/team-study]
+    .venv/bin/python bench/team_study.py [--split 2026-12-22|corner2] [--settings assembly-v3@corner ...] [--arms mlp lstd]
+                                         [--answers best-joined best-with-estimates] [--store bench-store/team-study]
                                          [--episodes 30] [--horizon 500] [--table]
 
 Per setting <task>@<camera>:
@@ -18,8 +18,9 @@ Per setting <task>@<camera>:
             logs' φ, the policies' actions and action MSE are computed once.
 Every part resumes from the store. Each arm's evaluation is kept as
 <store>/team-study/<task>-<camera>-<arm>-<answer>.json; --table prints the tables of what has run:
-per setting, then the means over the decide and the report settings (the split in docs/RESULTS.md,
-"Issue 22: the team-data camera study", written before any figure of this script).
+per setting, then the means over the decide and the report settings of --split (docs/RESULTS.md:
+"2026-12-22", the first split, written before any figure of this script; "corner2", the split of
+the best-with-estimates rule, written before any figure of its settings), and the split's decision.
 """
 
 from __future__ import annotations
@@ -41,10 +42,19 @@ from pi2vec_domains.metaworld.camera_zoo import TeamZooConfig, make_team_zoo
 
 RESOLUTION = 64
 NOISE_LEVELS = (0.0, 0.1, 0.3, 0.6, 1.0, 2.0)
-DECIDE = ("assembly-v3@corner", "assembly-v3@topview", "button-press-v3@corner", "button-press-v3@topview")
-REPORT = ("bin-picking-v3@corner", "drawer-open-v3@corner", "door-open-v3@corner")
 ARMS = {"mlp": {"preset": "fast", "max_steps": 2_500}, "lstd": {"preset": "lstd"}}
-ANSWERS = ("best-joined", "best-with-baselines")
+# Each split as written in docs/RESULTS.md before its figures: the settings that decide, those that only
+# report, the answer rule that challenges best-joined there, and the ψ arm it is judged with (None: the
+# split also decides the ψ, between the arms).
+SPLITS = {
+    "2026-12-22": {"decide": ("assembly-v3@corner", "assembly-v3@topview", "button-press-v3@corner",
+                              "button-press-v3@topview"),
+                   "report": ("bin-picking-v3@corner", "drawer-open-v3@corner", "door-open-v3@corner"),
+                   "challenger": "best-with-baselines", "psi": None},
+    "corner2": {"decide": ("assembly-v3@corner2", "button-press-v3@corner2"),
+                "report": ("door-open-v3@corner2", "bin-picking-v3@corner2"),
+                "challenger": "best-with-estimates", "psi": "mlp"},
+}
 BASELINES = (ACTIONS, ACTION_MSE, FQE)
 ANSWER_PREFIX = "π2vec answer"
 
@@ -165,6 +175,7 @@ def fmt(value: tuple[float, float, float]) -> str:
 
 
 def print_tables(args: argparse.Namespace, work: Path) -> None:
+    split = SPLITS[args.split]
     tables = {s: setting_table(work, s, args.arms, args.answers) for s in args.settings}
     metrics = ("spearman", "regret_at_1", "nmae", "pearson", "mmrv")
     for setting, rows in tables.items():
@@ -181,7 +192,8 @@ def print_tables(args: argparse.Namespace, work: Path) -> None:
         print("| row | " + " | ".join(metrics) + " |\n|---|" + "---|" * len(metrics))
         for name, row in rows.items():
             print(f"| {name} | " + " | ".join(fmt(row[m]) if m in row else "n/a" for m in metrics) + " |")
-    for group, settings in (("decide", DECIDE), ("report", REPORT)):
+    for group in ("decide", "report"):
+        settings = split[group]
         present = [tables[s] for s in settings if tables.get(s)]
         if not present:
             continue
@@ -193,7 +205,7 @@ def print_tables(args: argparse.Namespace, work: Path) -> None:
             rho = np.mean([r["spearman"][0] for r in have])
             regret = np.mean([r["regret_at_1"][0] for r in have])
             print(f"| {name} | {rho:.3f} | {regret:.3f} | {rho - regret:.3f} | {len(have)} |")
-    print_decision(tables)
+    print_decision(tables, split)
 
 
 def below_baselines(rows: dict, answer_row: str, arm: str) -> list[str]:
@@ -216,11 +228,12 @@ def below_baselines(rows: dict, answer_row: str, arm: str) -> list[str]:
     return out
 
 
-def print_decision(tables: dict) -> None:
-    """The rule written in docs/RESULTS.md before the numbers, applied to the decide settings."""
-    present = {s: tables[s] for s in DECIDE if tables.get(s)}
-    if len(present) < len(DECIDE):
-        print(f"\ndecision: {len(present)} of {len(DECIDE)} decide settings have run; no decision yet")
+def print_decision(tables: dict, split: dict) -> None:
+    """The rule written in docs/RESULTS.md before the numbers, applied to the split's decide settings."""
+    decide, challenger = split["decide"], split["challenger"]
+    present = {s: tables[s] for s in decide if tables.get(s)}
+    if len(present) < len(decide):
+        print(f"\ndecision: {len(present)} of {len(decide)} decide settings have run; no decision yet")
         return
 
     def criterion(row: str) -> float | None:
@@ -229,21 +242,23 @@ def print_decision(tables: dict) -> None:
         return float(np.mean([rows[row]["spearman"][0] - rows[row]["regret_at_1"][0] for rows in present.values()]))
 
     default = "answer best-joined [{}]"
-    mlp, lstd = criterion(default.format("mlp")), criterion(default.format("lstd"))
-    if mlp is None or lstd is None:
-        print("\ndecision: both ψ arms with best-joined are needed")
+    arm = split["psi"]
+    if arm is None:
+        mlp, lstd = criterion(default.format("mlp")), criterion(default.format("lstd"))
+        if mlp is None or lstd is None:
+            print("\ndecision: both ψ arms with best-joined are needed")
+            return
+        arm = "lstd" if lstd >= mlp else "mlp"
+        print(f"\ndecision, ψ: best-joined's mean ρ − regret@1 is {mlp:.3f} with mlp and {lstd:.3f} with lstd: {arm}")
+    joined, challenging = criterion(default.format(arm)), criterion(f"answer {challenger} [{arm}]")
+    if joined is None or challenging is None:
+        print(f"\ndecision, answer: best-joined and {challenger} [{arm}] must both have run")
         return
-    arm = "lstd" if lstd >= mlp else "mlp"
-    print(f"\ndecision, ψ: best-joined's mean ρ − regret@1 is {mlp:.3f} with mlp and {lstd:.3f} with lstd: {arm}")
-    joined, baselines = criterion(default.format(arm)), criterion(f"answer best-with-baselines [{arm}]")
-    if baselines is None:
-        print("decision, answer: best-with-baselines has not run")
-        return
-    failures = {s: below_baselines(rows, f"answer best-with-baselines [{arm}]", arm) for s, rows in present.items()}
+    failures = {s: below_baselines(rows, f"answer {challenger} [{arm}]", arm) for s, rows in present.items()}
     failures = {s: f for s, f in failures.items() if f}
-    chosen = "best-with-baselines" if baselines > joined and not failures else "best-joined"
-    print(f"decision, answer: best-joined {joined:.3f}, best-with-baselines {baselines:.3f}; "
-          f"best-with-baselines below a baseline beyond its interval on: {failures or 'none'}: {chosen}")
+    chosen = challenger if challenging > joined and not failures else "best-joined"
+    print(f"decision, answer [{arm}]: best-joined {joined:.3f}, {challenger} {challenging:.3f}; "
+          f"{challenger} below a baseline beyond its interval on: {failures or 'none'}: {chosen}")
     for setting, rows in present.items():
         print(f"  {setting}: the chosen answer below a baseline: "
               f"{below_baselines(rows, f'answer {chosen} [{arm}]', arm) or 'no'}")
@@ -251,9 +266,11 @@ def print_decision(tables: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--settings", nargs="+", default=list(DECIDE + REPORT))
+    parser.add_argument("--split", default="2026-12-22", choices=list(SPLITS),
+                        help="the decide / report split (docs/RESULTS.md) whose settings, tables and decision to use")
+    parser.add_argument("--settings", nargs="+", help="default: the split's decide and report settings")
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
-    parser.add_argument("--answers", nargs="+", default=list(ANSWERS))
+    parser.add_argument("--answers", nargs="+", help="default: best-joined and the split's challenger")
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--horizon", type=int, default=500)
     parser.add_argument("--store", type=Path, default=Path("bench-store/team-study"))
@@ -264,6 +281,9 @@ def main() -> None:
                         help="render the logs, build and measure the zoos, touch no store (single-threaded: "
                              "a second process can prepare the next settings while a pipeline runs)")
     args = parser.parse_args()
+    split = SPLITS[args.split]
+    args.settings = args.settings or [*split["decide"], *split["report"]]
+    args.answers = args.answers or ["best-joined", split["challenger"]]
     global TAG
     TAG = f"-{args.tag}" if args.tag else ""
     work = args.store / "team-study"

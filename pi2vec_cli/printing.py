@@ -51,7 +51,8 @@ def print_ranking(ranking: list[dict]) -> None:
     if not ranking:
         return
     level = ranking[0].get("level", 0.9)
-    ordered_by = "the GP mean" if ranking[0].get("predictor") == "gp" else "ridge regression"
+    ordered_by = {"gp": "the GP mean", "estimate": "the estimate's own order"}.get(ranking[0].get("predictor"),
+                                                                                "ridge regression")
     typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first, by {ordered_by}; GP mean and {level:.0%} "
                "interval; nearest measured policies):")
     for i, entry in enumerate(ranking, 1):
@@ -85,7 +86,7 @@ def print_import_result(kind: str, name: str, result: dict, seconds: float) -> N
         typer.echo(f"  action bounds checked on every policy: [{bounds[0]:g}, {bounds[1]:g}] "
                    f"(from {result.get('action_bounds_from') or 'the source'})")
     marked = result.get("demonstrations")
-    typer.echo(f"  demonstrations (the action-MSE baseline's reference): "
+    typer.echo("  demonstrations (the action-MSE baseline's reference): "
                + (f"{len(marked)} episodes" if marked else "none marked, so every episode (--demonstrations 0-5,9)"))
     for camera, frames in sorted((result.get("frames") or {}).items()):
         if frames.get("lossy"):

@@ -34,10 +34,13 @@ class RegressionConfig:
     Attributes:
       alpha: L2 penalty (ridge); 0 gives ordinary least squares.
       standardize: scale each representation dimension to unit variance first.
+      monotone: the slope may not be negative (one dimension only): the predictions keep the
+        representation's order, as a fixed estimate (higher = better) calibrated to returns.
     """
 
     alpha: float = 1.0
     standardize: bool = False
+    monotone: bool = False
 
     def __post_init__(self) -> None:
         if self.alpha < 0:
@@ -220,6 +223,8 @@ def fit_regressor(representations: np.ndarray, values: np.ndarray, config: Regre
     per-call checks cost 30× the solve. The smaller of the primal and dual systems is solved."""
     x = np.asarray(representations, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
+    if config.monotone and x.shape[1] != 1:
+        raise ValueError(f"a monotone fit takes one dimension, got {x.shape[1]}: fit a fixed estimate's column")
     mean = x.mean(axis=0)
     scale = np.ones(x.shape[1])
     if config.standardize:  # as StandardScaler: a column constant up to rounding is left unscaled
@@ -232,6 +237,8 @@ def fit_regressor(representations: np.ndarray, values: np.ndarray, config: Regre
         coef = centred.T @ np.linalg.solve(centred @ centred.T + config.alpha * np.eye(len(centred)), target)
     else:
         coef = np.linalg.solve(centred.T @ centred + config.alpha * np.eye(centred.shape[1]), centred.T @ target)
+    if config.monotone:  # 1-d: the constrained least squares is the unconstrained slope clipped at 0
+        coef = np.maximum(coef, 0.0)
     coef = coef / scale  # back to the raw x: the same predictions, one matrix product
     return LinearFit(coef, float(y.mean() - mean @ coef))
 
@@ -375,8 +382,10 @@ def select_representation(
     regression: RegressionConfig = RegressionConfig(),
     repeats: int = 1,
     criterion: str = "regret_at_1",
+    regressions: Mapping[str, RegressionConfig] | None = None,
 ) -> str:
-    """The candidate with the best K-fold ``criterion`` on these policies, over ``repeats`` shuffles.
+    """The candidate with the best K-fold ``criterion`` on these policies, over ``repeats`` shuffles;
+    ``regressions``: name -> the regressor of that candidate, where it is not ``regression``.
 
     criterion "regret_at_1": lowest regret@1 (ties: higher ρ, then name); "spearman": highest ρ
     (ties: lower regret@1, then name); "nmae": lowest NMAE (defined on folds of one policy too,
@@ -393,7 +402,8 @@ def select_representation(
         return names[0]
     best_key, best_name = None, names[0]
     for name in names:
-        inner = cross_validate(representations[name], values, k, repeats, seed, regression).summary
+        inner = cross_validate(representations[name], values, k, repeats, seed,
+                               (regressions or {}).get(name, regression)).summary
         regret, rho = inner["regret_at_1"].mean, -np.nan_to_num(inner["spearman"].mean)
         key = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"].mean, regret)}[criterion]
         if best_key is None or key < best_key:
@@ -411,6 +421,7 @@ def best_phi_cross_validate(
     inner_folds: int = 3,
     inner_repeats: int = 1,
     criterion: str = "regret_at_1",
+    regressions: Mapping[str, RegressionConfig] | None = None,
 ) -> CVResult:
     """BEST-φ: per outer fold, pick the representation with the best inner-CV ``criterion``.
 
@@ -421,7 +432,7 @@ def best_phi_cross_validate(
       representations: name -> [P, D_name], the candidates (e.g. one Ψ per encoder).
       values: [P] returns.
       inner_folds: folds of the inner cross-validation (capped by the training-set size).
-      inner_repeats, criterion: see ``select_representation``.
+      inner_repeats, criterion, regressions: see ``select_representation``.
 
     Returns:
       CVResult; ``chosen`` lists the representation used in each outer fold.
@@ -439,11 +450,11 @@ def best_phi_cross_validate(
     def predict_fold(train, test):
         name = select_representation(
             {n: r[train] for n, r in representations.items()}, values[train], inner_folds, seed, regression,
-            inner_repeats, criterion,
+            inner_repeats, criterion, regressions,
         )
         chosen.append(name)
         rep = representations[name]
-        return fit_regressor(rep[train], values[train], regression).predict(rep[test])
+        return fit_regressor(rep[train], values[train], (regressions or {}).get(name, regression)).predict(rep[test])
 
     result = collect_folds(values, splits, folds, predict_fold)
     return dataclasses.replace(result, chosen=tuple(chosen))

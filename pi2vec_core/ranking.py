@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pi2vec_core.active_selection import RULES, acquisition, recommend_batch, ucb_beta
-from pi2vec_core.study import StudyConfig, gp_mean_ranks, rank_new_policies
+from pi2vec_core.study import ESTIMATE_ORDERS, StudyConfig, gp_mean_ranks, rank_new_policies
 from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_policies, ope_prior_mean, posterior, range_warning
 
 PRIORS = ("none", "fqe")
@@ -70,7 +70,8 @@ class SelectionConfig:
 class RankedPolicy:
     """One unmeasured policy. ``index`` is its row in the new policies; ``neighbours`` holds
     (row in the measured policies, distance) pairs, nearest first; ``predictor`` is what made
-    ``predicted_return`` ("gp" or "ridge") and ``gp_noise_fraction`` the GP's share of noise."""
+    ``predicted_return`` ("gp", "ridge", or "estimate": a fixed estimate's order, calibrated) and
+    ``gp_noise_fraction`` the GP's share of noise."""
 
     index: int
     predicted_return: float
@@ -116,7 +117,8 @@ def rank_with_intervals(
     Returns:
       (representation used, ranked policies), ordered by the ridge's prediction or, with
       ``study.predictor = "gp"``, by the GP's mean where it predicts the measured policies at
-      least as well as the ridge (``study.gp_mean_ranks``; else by the ridge).
+      least as well as the ridge (``study.gp_mean_ranks``; else by the ridge). A fixed estimate's
+      order (``study.ESTIMATE_ORDERS``) ranks in that order; the GP gives only its intervals.
     """
     chosen, predicted = rank_new_policies(values, fitted, new, candidates, study)
     features = np.concatenate([fitted[chosen], new[chosen]])
@@ -125,7 +127,12 @@ def rank_with_intervals(
                         np.concatenate([values, np.zeros(num_new)]), episode_variance)
     post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed,
                                                         calibrate=selection.calibrate))
-    predictor = "gp" if study.predictor == "gp" and gp_mean_ranks(post, fitted[chosen], values, study.alpha) else "ridge"
+    if chosen in ESTIMATE_ORDERS:
+        predictor = "estimate"
+    elif study.predictor == "gp" and gp_mean_ranks(post, fitted[chosen], values, study.alpha):
+        predictor = "gp"
+    else:
+        predictor = "ridge"
     if predictor == "gp":
         predicted = post.mean[len(values):]
     low, high = interval(post.mean, post.std, selection.level)

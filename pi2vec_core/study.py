@@ -37,6 +37,13 @@ FQE = "FQE (OPE)"  # the FQE estimate scored as it is
 FQE_FIT = "FQE (fit)"  # the FQE estimate as a 1-d representation, regressed to returns like the others
 TUNED_BASELINES = (ACTIONS, ACTION_MSE_FIT, FQE_FIT)
 JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into one representation
+# A fixed estimate as an answer candidate that ranks in the estimate's own order: its 1-d column
+# (higher = better) calibrated to returns by a line whose slope may not be negative, never by the GP
+# (on action MSE's heavy tail the GP's mean ranked at ρ −0.054 where the order gave 0.813).
+ACTION_MSE_ORDER = "action MSE (its order)"
+FQE_ORDER = "FQE (its order)"
+ESTIMATE_ORDERS = {ACTION_MSE_ORDER: (ACTION_MSE_FIT, -1.0), FQE_ORDER: (FQE_FIT, 1.0)}  # from: (column, sign)
+ORDER_REGRESSION = RegressionConfig(alpha=0.0, monotone=True)
 
 # The product's answer: which representations the ranking chooses among by inner CV.
 ANSWERS = {
@@ -45,6 +52,7 @@ ANSWERS = {
     "best-joined": "every Ψ ⊕ Actions",
     "best-of-all": "every Ψ, Actions and every Ψ ⊕ Actions",
     "best-with-baselines": "every Ψ ⊕ Actions, Actions, action MSE and FQE (fitted)",
+    "best-with-estimates": "every Ψ ⊕ Actions, and action MSE and FQE each in its own order",
 }
 # What predicts the returns from the chosen representation: the paper's ridge, or the posterior
 # mean of the GP that already gives the intervals (nonlinear, on standardised features).
@@ -129,20 +137,37 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     """(fitted, new, candidates) for ``answer``: the joined representations it needs are added.
 
     Without any Ψ, or without Actions where the rule needs it, the pool falls back to what exists
-    (Actions alone when there is no Ψ)."""
+    (Actions alone when there is no Ψ). "best-with-estimates" adds the ESTIMATE_ORDERS columns of
+    the estimates present (from their fitted 1-d rows)."""
     if answer not in ANSWERS:
         raise ValueError(f"answer={answer!r}: choose one of {sorted(ANSWERS)}")
     fitted, new = dict(fitted), dict(new)
     has_actions = ACTIONS in fitted
     joins: tuple[str, ...] = ()
-    if answer in ("best-joined", "best-of-all", "best-with-baselines") and has_actions and psi_names:
+    if answer in ("best-joined", "best-of-all", "best-with-baselines", "best-with-estimates") and has_actions \
+            and psi_names:
         fitted, new = with_joined(fitted, new, psi_names, ACTIONS)
         joins = tuple(name + JOINED for name in psi_names)
     actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all") else ()
     baselines = tuple(name for name in TUNED_BASELINES if name in fitted)
+    orders: tuple[str, ...] = ()
+    if answer == "best-with-estimates":
+        for name, (column, sign) in ESTIMATE_ORDERS.items():
+            if column in fitted:
+                fitted[name] = sign * fitted[column]
+                if column in new:
+                    new[name] = sign * new[column]
+                orders += (name,)
     pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
-            "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines}[answer]
+            "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines,
+            "best-with-estimates": (joins or psi_names) + orders}[answer]
     return fitted, new, pool or (ACTIONS,)
+
+
+def candidate_regressions(names, config: StudyConfig) -> dict[str, RegressionConfig]:
+    """Each candidate's regressor: the ridge of the study, or ORDER_REGRESSION for an estimate's order."""
+    return {name: ORDER_REGRESSION if name in ESTIMATE_ORDERS else RegressionConfig(alpha=config.alpha)
+            for name in names}
 
 
 def run_study(
@@ -195,7 +220,7 @@ def run_study(
                if name in TUNED_BASELINES else
                row("ridge", {name: rep}, lambda rep=rep: cross_validate(rep, values, config.folds, config.repeats,
                                                                         config.seed, regression)))
-        for name, rep in fitted.items()
+        for name, rep in fitted.items() if name not in ESTIMATE_ORDERS  # their rows are the no-fit ones
     }
     if len(best_phi_candidates) > 1:
         candidates = {n: fitted[n] for n in best_phi_candidates}
@@ -208,7 +233,8 @@ def run_study(
             results[answer] = row("gp-answer", pool, lambda: gp_answer_cross_validate(pool, evidence, config))
         elif len(pool) > 1:
             results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
-                pool, values, config.folds, config.repeats, config.seed, regression))
+                pool, values, config.folds, config.repeats, config.seed, regression,
+                regressions=candidate_regressions(pool, config)))
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
@@ -250,7 +276,8 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
     """The answer with the GP predictor, on the study's folds: per outer fold the representation is
     chosen as the ranking chooses it (``ranking_representation`` on the training policies), then the
     GP fitted on them predicts the held-out ones (one optimiser start: as the calibration check), or
-    the ridge does where the GP's noise explains most of the returns (as ``rank_with_intervals``)."""
+    the ridge does where the GP's noise explains most of the returns (as ``rank_with_intervals``); an
+    estimate's order (ESTIMATE_ORDERS) is predicted by its monotone line, never by the GP."""
     values = np.asarray(evidence.means, dtype=float)
     splits = cv_splits(len(values), config.folds, config.repeats, config.seed)
     chosen: list[str] = []
@@ -258,6 +285,8 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
     def predict_fold(train, test):
         name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
         chosen.append(name)
+        if name in ESTIMATE_ORDERS:
+            return predict_returns(pool[name][train], values[train], pool[name][test], ORDER_REGRESSION)
         counts = np.array(evidence.counts)
         counts[test] = 0
         fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
@@ -308,14 +337,16 @@ def rank_new_policies(
       (the representation used, [Q] predicted returns).
     """
     name = ranking_representation(values, fitted, candidates, config)
-    return name, predict_returns(fitted[name], values, new[name], RegressionConfig(alpha=config.alpha))
+    return name, predict_returns(fitted[name], values, new[name], candidate_regressions((name,), config)[name])
 
 
 def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray], candidates: tuple[str, ...],
                            config: StudyConfig) -> str:
-    """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies."""
+    """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies (each
+    candidate with its own regressor, ``candidate_regressions``)."""
     return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
-                                 RegressionConfig(alpha=config.alpha))
+                                 RegressionConfig(alpha=config.alpha),
+                                 regressions=candidate_regressions(candidates, config))
 
 
 def join_blocks(blocks: list[np.ndarray]) -> np.ndarray:

@@ -74,6 +74,8 @@ def predictor_phrase(configured: str, ranking: list[dict]) -> str:
     used = ranking[0].get("predictor", configured) if ranking else configured
     if used == "gp":
         return "the GP's posterior mean"
+    if used == "estimate":
+        return "the estimate's own order (a line with a non-negative slope puts it in returns; the GP gives the intervals)"
     if configured == "gp":
         return ("ridge regression: the GP mean was not used, as on the measured policies it predicted no better "
                 "than the ridge left-one-out, or its noise term explains most of their variance "

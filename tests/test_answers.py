@@ -10,7 +10,7 @@ from pi2vec_core.ranking import rank_with_intervals
 from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel, StudyConfig, answer_pool,
                                answer_row, join_blocks, rank_new_policies, run_study, with_joined)
 from pi2vec_core.uncertainty import Evidence
-from storage.reports import answer_line
+from storage.reports import answer_line, predictor_phrase
 
 
 def test_join_blocks_gives_each_block_unit_total_variance_whatever_its_width_and_scale():
@@ -52,6 +52,7 @@ def test_with_joined_scales_over_measured_and_new_rows_together_then_splits_them
     ("best-joined", ("π2vec a" + JOINED, "π2vec b" + JOINED)),
     ("best-of-all", ("π2vec a", "π2vec b", ACTIONS, "π2vec a" + JOINED, "π2vec b" + JOINED)),
     ("best-with-baselines", ("π2vec a" + JOINED, "π2vec b" + JOINED, ACTIONS, "FQE (fit)")),
+    ("best-with-estimates", ("π2vec a" + JOINED, "π2vec b" + JOINED, "FQE (its order)")),
 ])
 def test_answer_pool_lists_what_each_rule_chooses_among(answer, pool):
     rng = np.random.default_rng(2)
@@ -223,3 +224,69 @@ def test_a_setting_snapshot_gives_one_answer_its_ranking_and_next_agree():
     with pytest.raises(ValueError, match="2 measured policies cannot be split into 3 folds"):
         answer_setting(snapshot_of("task", ids, ids, np.array([1, 1] + [0] * 10), returns, None, actions, psi,
                                    "best-joined"), study, selection)
+
+
+def heavy_tailed_team(seed: int = 11):
+    """12 policies whose return falls with their log action error, 3 of them broken (errors 10⁴× the
+    rest, as untrained nets), and a Ψ that carries only noise: action MSE's order is the signal."""
+    rng = np.random.default_rng(seed)
+    log_error = np.concatenate([rng.uniform(-3.0, 0.0, size=9), rng.uniform(8.0, 10.0, size=3)])
+    returns = np.where(log_error > 5, rng.uniform(0.0, 5.0, size=12), 500.0 - 100.0 * log_error)
+    perm = rng.permutation(12)
+    return np.exp(log_error[perm]), returns[perm], rng.normal(size=(12, 4)), rng.normal(size=(12, 3))
+
+
+def test_best_with_estimates_ranks_by_action_mse_order_where_it_wins_and_never_by_the_gp():
+    """Known answer: with returns monotone in −action error and an uninformative Ψ, the answer picks
+    action MSE in its own order, ranks the unmeasured policies exactly in that order (the GP, fitted to
+    the heavy tail, gives only the intervals), and its CV ranking equals the no-fit row's."""
+    from pi2vec_core.setting import answer_setting, snapshot_of
+    from pi2vec_core.study import ACTION_MSE, ACTION_MSE_ORDER
+
+    error, returns, psi, actions = heavy_tailed_team()
+    counts = np.array([1] * 8 + [0] * 4)
+    ids = [f"p{i:02d}" for i in range(12)]
+    snapshot = snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
+                           {PsiLabel("random", "phi"): psi}, "best-with-estimates", action_error=error)
+    assert snapshot.candidates == ("π2vec random" + JOINED, ACTION_MSE_ORDER)
+    study = StudyConfig(folds=3, repeats=3, answer="best-with-estimates")  # the GP predictor, the default
+    answer = answer_setting(snapshot, study)
+    assert answer.chosen == ACTION_MSE_ORDER
+    assert [r.predictor for r in answer.ranked] == ["estimate"] * 4
+    assert "the estimate's own order" in predictor_phrase("gp", [{"predictor": "estimate"}])
+    assert [8 + r.index for r in answer.ranked] == [int(i) for i in 8 + np.argsort(error[8:])]
+    assert ACTION_MSE_ORDER not in answer.results  # the order's table row is the no-fit one
+    row = answer.results[answer_row("best-with-estimates", "gp")]
+    assert set(row.chosen) == {ACTION_MSE_ORDER}
+    no_fit = answer.results[ACTION_MSE]
+    np.testing.assert_allclose(row.per_fold["spearman"], no_fit.per_fold["spearman"])
+    np.testing.assert_allclose(row.per_fold["regret_at_1"], no_fit.per_fold["regret_at_1"])
+    # best-joined on the same data has only the noise Ψ ⊕ Actions to rank with: it does worse
+    joined = answer_setting(snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
+                                        {PsiLabel("random", "phi"): psi}, "best-joined", action_error=error),
+                            StudyConfig(folds=3, repeats=3))
+    assert joined.results[answer_row("best-joined", "gp")].summary["spearman"].mean < no_fit.summary["spearman"].mean
+
+
+def test_an_estimate_whose_order_loses_is_not_chosen_and_a_monotone_line_never_inverts_it():
+    from pi2vec_core.evaluation import RegressionConfig, fit_regressor
+    from pi2vec_core.study import FQE_ORDER
+
+    rng = np.random.default_rng(5)
+    returns = rng.normal(size=10) * 50 + 200
+    actions = np.column_stack([returns, rng.normal(size=10)])
+    psi = {"π2vec a": np.column_stack([returns + rng.normal(scale=1.0, size=10), rng.normal(size=10)])}
+    fitted = {**psi, ACTIONS: actions, "FQE (fit)": -returns[:, None]}  # an FQE that ranks backwards
+    fitted, _, pool = answer_pool(fitted, {}, ("π2vec a",), "best-with-estimates")
+    np.testing.assert_array_equal(fitted[FQE_ORDER], -returns[:, None])
+    name, predicted = rank_new_policies(returns[:7], {n: r[:7] for n, r in fitted.items()},
+                                        {n: r[7:] for n, r in fitted.items()}, pool, StudyConfig())
+    assert name == "π2vec a" + JOINED
+    assert np.argsort(-predicted).tolist() == np.argsort(-returns[7:]).tolist()
+    # the estimate's line: its slope is clipped at 0 (a constant, the mean), not turned into a reversed ranking
+    line = fit_regressor(fitted[FQE_ORDER], returns, RegressionConfig(alpha=0.0, monotone=True))
+    assert line.coef.tolist() == [0.0] and line.intercept == pytest.approx(returns.mean())
+    forward = fit_regressor(returns[:, None] * 2 + 1, returns, RegressionConfig(alpha=0.0, monotone=True))
+    assert forward.coef[0] == pytest.approx(0.5) and forward.intercept == pytest.approx(-0.5)
+    with pytest.raises(ValueError, match="monotone fit takes one dimension, got 2"):
+        fit_regressor(actions, returns, RegressionConfig(monotone=True))
