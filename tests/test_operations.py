@@ -4,6 +4,7 @@ checkpoint watcher, a schedule, and a Dask LocalCluster. Each test stops what it
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -118,6 +119,14 @@ def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
         # The 20-second schedule fires re-ranks on its own.
         wait_for(lambda: [r for r in flow_runs("rerank") if r.state and r.state.is_completed()], 180,
                  "a scheduled run")
+
+        # SIGTERM to the evaluator alone (`kill`, systemd): it exits, idle or mid-run (then the run is
+        # marked crashed, not left running), and Prefect's default handler is not swallowed by a run.
+        os.kill(serving.pid, signal.SIGTERM)
+        returncode = serving.wait(60)
+        assert returncode in (-signal.SIGTERM, 130), (returncode, (tmp_path / "serve.log").read_text()[-3000:])
+        left = [r.name for name in ("rerank", "on-checkpoint") for r in flow_runs(name) if r.state and r.state.is_running()]
+        assert not left, f"flow runs left running after SIGTERM: {left}"
     finally:
         stop(serving)
 
