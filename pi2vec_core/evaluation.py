@@ -223,8 +223,8 @@ def fit_regressor(representations: np.ndarray, values: np.ndarray, config: Regre
     per-call checks cost 30× the solve. The smaller of the primal and dual systems is solved."""
     x = np.asarray(representations, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
-    if config.monotone and x.shape[1] != 1:
-        raise ValueError(f"a monotone fit takes one dimension, got {x.shape[1]}: fit a fixed estimate's column")
+    if config.monotone and (x.ndim != 2 or x.shape[1] != 1):
+        raise ValueError(f"a monotone fit takes one column ([P, 1]), got shape {x.shape}: fit a fixed estimate's column")
     mean = x.mean(axis=0)
     scale = np.ones(x.shape[1])
     if config.standardize:  # as StandardScaler: a column constant up to rounding is left unscaled

@@ -139,7 +139,9 @@ def rank_with_intervals(
     order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
                         else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))
     ranked = []
-    for q in np.argsort(-predicted, kind="stable"):
+    # an estimate's order breaks the ties of its line (a slope clipped to 0 predicts one return for all)
+    ties = -new[chosen][:, 0] if predictor == "estimate" else np.zeros(num_new)
+    for q in np.lexsort((ties, -predicted)):
         g = len(values) + q
         warning = range_warning(float(predicted[q]), values)
         ranked.append(RankedPolicy(int(q), float(predicted[q]), float(post.mean[g]), float(low[g]), float(high[g]),

@@ -21,6 +21,7 @@ from pi2vec_core.evaluation import (
     collect_folds,
     cross_validate,
     cv_splits,
+    fit_regressor,
     predict_returns,
     score_predictions,
     select_representation,
@@ -143,6 +144,7 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
         raise ValueError(f"answer={answer!r}: choose one of {sorted(ANSWERS)}")
     fitted, new = dict(fitted), dict(new)
     has_actions = ACTIONS in fitted
+    fallback = (ACTIONS,) if has_actions else ()
     joins: tuple[str, ...] = ()
     if answer in ("best-joined", "best-of-all", "best-with-baselines", "best-with-estimates") and has_actions \
             and psi_names:
@@ -160,7 +162,7 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
                 orders += (name,)
     pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
             "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines,
-            "best-with-estimates": (joins or psi_names) + orders}[answer]
+            "best-with-estimates": (joins or psi_names or fallback) + orders}[answer]
     return fitted, new, pool or (ACTIONS,)
 
 
@@ -285,8 +287,8 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
     def predict_fold(train, test):
         name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
         chosen.append(name)
-        if name in ESTIMATE_ORDERS:
-            return predict_returns(pool[name][train], values[train], pool[name][test], ORDER_REGRESSION)
+        if name in ESTIMATE_ORDERS:  # from one training policy too: then its return
+            return fit_regressor(pool[name][train], values[train], ORDER_REGRESSION).predict(pool[name][test])
         counts = np.array(evidence.counts)
         counts[test] = 0
         fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from pi2vec_core.evaluation import METRICS  # noqa: E402
 from pi2vec_core.reporting import HEADERS as METRIC_HEADERS  # noqa: E402
+from pi2vec_core.study import ESTIMATE_ORDERS  # noqa: E402
 from storage.files import atomic_file  # noqa: E402
 
 HEADERS = tuple((metric, METRIC_HEADERS[metric]) for metric in METRICS)
@@ -66,12 +67,16 @@ def answer_line(evaluation: dict) -> str | None:
     if not answer:
         return None
     return (f"Ranking ({answer['row']}): {evaluation['ranked_with']}, chosen by inner cross-validation among "
-            f"{', '.join(answer['pool'])}; predicted by {predictor_phrase(answer['predictor'], evaluation['ranking'])}.")
+            f"{', '.join(answer['pool'])}; predicted by "
+            f"{predictor_phrase(answer['predictor'], evaluation['ranking'], evaluation['ranked_with'])}.")
 
 
-def predictor_phrase(configured: str, ranking: list[dict]) -> str:
-    """What predicted the ranking: the configured predictor, or the ridge the GP fell back to."""
+def predictor_phrase(configured: str, ranking: list[dict], ranked_with: str = "") -> str:
+    """What predicted the ranking: the configured predictor, the ridge the GP fell back to, or the order
+    of the fixed estimate ``ranked_with`` (with nothing left to rank too)."""
     used = ranking[0].get("predictor", configured) if ranking else configured
+    if ranked_with in ESTIMATE_ORDERS:
+        used = "estimate"
     if used == "gp":
         return "the GP's posterior mean"
     if used == "estimate":

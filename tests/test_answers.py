@@ -261,6 +261,10 @@ def test_best_with_estimates_ranks_by_action_mse_order_where_it_wins_and_never_b
     no_fit = answer.results[ACTION_MSE]
     np.testing.assert_allclose(row.per_fold["spearman"], no_fit.per_fold["spearman"])
     np.testing.assert_allclose(row.per_fold["regret_at_1"], no_fit.per_fold["regret_at_1"])
+    ridge = answer_setting(snapshot, StudyConfig(folds=3, repeats=3, answer="best-with-estimates", predictor="ridge"))
+    ridge_row = ridge.results[answer_row("best-with-estimates", "ridge")]
+    assert set(ridge_row.chosen) == {ACTION_MSE_ORDER}
+    np.testing.assert_allclose(ridge_row.per_fold["spearman"], no_fit.per_fold["spearman"])
     # best-joined on the same data has only the noise Ψ ⊕ Actions to rank with: it does worse
     joined = answer_setting(snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
                                         {PsiLabel("random", "phi"): psi}, "best-joined", action_error=error),
@@ -288,5 +292,31 @@ def test_an_estimate_whose_order_loses_is_not_chosen_and_a_monotone_line_never_i
     assert line.coef.tolist() == [0.0] and line.intercept == pytest.approx(returns.mean())
     forward = fit_regressor(returns[:, None] * 2 + 1, returns, RegressionConfig(alpha=0.0, monotone=True))
     assert forward.coef[0] == pytest.approx(0.5) and forward.intercept == pytest.approx(-0.5)
-    with pytest.raises(ValueError, match="monotone fit takes one dimension, got 2"):
+    with pytest.raises(ValueError, match=r"monotone fit takes one column \(\[P, 1\]\), got shape \(10, 2\)"):
         fit_regressor(actions, returns, RegressionConfig(monotone=True))
+
+
+def test_an_estimate_order_keeps_its_order_with_a_flat_line_few_policies_and_no_psi():
+    from pi2vec_core.setting import answer_setting, snapshot_of
+    from pi2vec_core.study import ACTION_MSE_FIT, ACTION_MSE_ORDER
+
+    # returns that rise with the error on the measured ones: the line's slope is clipped to 0, one return
+    # for all, and the new policies still come in the estimate's order (lowest error first), not by index
+    fitted = {ACTION_MSE_ORDER: -np.log([1.0, 2.0, 3.0, 4.0])[:, None]}
+    new = {ACTION_MSE_ORDER: -np.log([5.0, 0.5, 2.5])[:, None]}
+    chosen, ranked = rank_with_intervals(np.array([1.0, 2.0, 3.0, 4.0]), np.ones(4, int), None, fitted, new,
+                                         (ACTION_MSE_ORDER,), StudyConfig(answer="best-with-estimates"))
+    assert chosen == ACTION_MSE_ORDER and [r.index for r in ranked] == [1, 2, 0]
+    assert len({r.predicted_return for r in ranked}) == 1
+    # without a Ψ the pool keeps Actions beside the estimate, as best-joined falls back to it
+    pool = answer_pool({ACTIONS: np.zeros((4, 2)), ACTION_MSE_FIT: np.zeros((4, 1))}, {}, (), "best-with-estimates")[2]
+    assert pool == (ACTIONS, ACTION_MSE_ORDER)
+    # 2 measured policies in 2 folds: each outer fold trains on one, which the estimate's line predicts
+    error, returns, psi, actions = heavy_tailed_team()
+    counts = np.array([1, 1] + [0] * 10)
+    ids = [f"p{i:02d}" for i in range(12)]
+    snapshot = snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
+                           {PsiLabel("random", "phi"): psi}, "best-with-estimates", action_error=error)
+    answer = answer_setting(snapshot, StudyConfig(folds=2, repeats=1, answer="best-with-estimates"))
+    assert len(answer.ranked) == 10
+    assert np.isfinite(answer.results[answer_row("best-with-estimates", "gp")].predictions).all()
