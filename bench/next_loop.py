@@ -1,6 +1,7 @@
 """Simulated `pi2vec next` loops: how many evaluations until the best policy is measured.
 
     .venv/bin/python bench/next_loop.py [--seeds 20] [--starts 3 5] [--policies 20]
+                                        [--answers best-with-baselines best-with-estimates]
 
 A loop draws ``--policies`` policies of the AOPS cartpole set (data/aops_cartpole.npz: 76
 checkpoints, the Actions representation, FQE), measures ``start`` of them (at random, never the
@@ -11,8 +12,9 @@ true mean return until the best policy is measured, and counts those rounds. On 
 - ranking order: the order `pi2vec rank` gives after the start, never re-ranked;
 - next (rule = ranking): the product's default, re-ranked after each measurement;
 - next (rule = ucb): the acquisition rule alone (the earlier default);
-- the ranking order and next (rule = ranking) again with the answer rule "best-with-baselines",
-  whose pool holds the fitted FQE estimate beside Actions (without Ψ, the default pool is Actions).
+- the ranking order and next (rule = ranking) again with each answer rule of --answers:
+  "best-with-baselines", whose pool holds the fitted FQE estimate beside Actions (without Ψ, the
+  default pool is Actions), and "best-with-estimates", whose pool holds FQE in its own order.
 
 The product's own code makes the picks (tasks.ranking.current_ranking / current_recommendation on
 a SettingState built from the arrays, as `pi2vec next` builds it from the catalog). A round that
@@ -37,9 +39,13 @@ from pi2vec_core.setting import snapshot_of  # noqa: E402
 from pi2vec_core.study import DEFAULT_ANSWER, StudyConfig  # noqa: E402
 from tasks.ranking import SettingState, current_ranking, current_recommendation  # noqa: E402
 
-BASELINES = "best-with-baselines"
-METHODS = ("random order", "ranking order", "next (rule = ranking)", "next (rule = ucb)",
-           f"ranking order, {BASELINES}", f"next (rule = ranking), {BASELINES}")
+BASE_METHODS = ("random order", "ranking order", "next (rule = ranking)", "next (rule = ucb)")
+
+
+def methods_of(answers: list[str]) -> tuple[str, ...]:
+    """The loops compared: the default answer's, then the ranking order and `next` of each other rule."""
+    return BASE_METHODS + tuple(f"{kind}, {answer}" for answer in answers
+                                for kind in ("ranking order", "next (rule = ranking)"))
 
 
 def state_of(names, features, fqe, measured, values, rule, answer=DEFAULT_ANSWER) -> SettingState:
@@ -55,7 +61,7 @@ def rounds_to_best(method: str, names, features, fqe, values, start: list[int], 
     if method == "random order":
         order = [int(i) for i in rng.permutation(len(values)) if i not in measured]
         return order.index(best) + 1
-    answer = BASELINES if method.endswith(BASELINES) else DEFAULT_ANSWER
+    answer = method.rpartition(", ")[2] if ", " in method else DEFAULT_ANSWER
     if method.startswith("ranking order"):
         ranked = current_ranking(state_of(names, features, fqe, measured, values, "ranking", answer))
         return [r["policy_id"] for r in ranked].index(names[best]) + 1
@@ -75,17 +81,20 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--starts", type=int, nargs="+", default=[3, 5])
     parser.add_argument("--policies", type=int, default=20)
+    parser.add_argument("--answers", nargs="*", default=["best-with-baselines", "best-with-estimates"],
+                        help="answer rules looped beside the default")
     args = parser.parse_args()
+    methods = methods_of(args.answers)
     data = np.load(REPO / "data" / "aops_cartpole.npz")
     all_values = data["return_samples"].astype(float).mean(axis=1)
     all_features = actions_representation(data["actions"]).astype(float)
     started = time.perf_counter()
     print(f"AOPS cartpole: {args.policies} of 76 policies per draw, {args.seeds} draws per start; rounds until the "
           "best policy is measured (mean ± 1.96 s.e.; lower is better)\n")
-    print("| measured at start | " + " | ".join(METHODS) + " |")
-    print("|---|" + "---|" * len(METHODS))
+    print("| measured at start | " + " | ".join(methods) + " |")
+    print("|---|" + "---|" * len(methods))
     for start_size in args.starts:
-        rounds = {m: [] for m in METHODS}
+        rounds = {m: [] for m in methods}
         for seed in range(args.seeds):
             rng = np.random.default_rng(seed)
             chosen = rng.choice(len(all_values), args.policies, replace=False)
@@ -93,11 +102,11 @@ def main() -> None:
             names = [str(data["policy_names"][i]) for i in chosen]
             best = int(np.argmax(values))
             start = [int(i) for i in rng.permutation([i for i in range(len(values)) if i != best])[:start_size]]
-            for method in METHODS:
+            for method in methods:
                 rounds[method].append(rounds_to_best(method, names, features, fqe, values, start,
                                                      np.random.default_rng(1000 + seed), args.policies))
         cells = []
-        for method in METHODS:
+        for method in methods:
             r = np.array(rounds[method], dtype=float)
             cells.append(f"{r.mean():.2f} ± {1.96 * r.std(ddof=1) / np.sqrt(len(r)):.2f}")
         print(f"| {start_size} | " + " | ".join(cells) + " |")
