@@ -40,7 +40,8 @@ def print_evaluation(evaluation: dict) -> None:
             typer.echo("\n" + line)
     calibrated = evaluation.get("calibration")
     if calibrated:
-        typer.echo(f"\nGP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
+        typer.echo(f"\n{calibrated.get('method', 'GP')} intervals on {calibrated['representation']}: "
+                   f"{calibrated['level']:.0%} intervals cover "
                    f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out returns")
     print_ranking(evaluation["ranking"])
     if evaluation.get("recommendation"):
@@ -53,12 +54,14 @@ def print_ranking(ranking: list[dict]) -> None:
     level = ranking[0].get("level", 0.9)
     ordered_by = {"gp": "the GP mean", "estimate": "the estimate's own order"}.get(ranking[0].get("predictor"),
                                                                                 "ridge regression")
-    typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first, by {ordered_by}; GP mean and {level:.0%} "
+    interval_of = "the line's" if ranking[0].get("predictor") == "estimate" else "GP mean and"
+    typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first, by {ordered_by}; {interval_of} {level:.0%} "
                "interval; nearest measured policies):")
     for i, entry in enumerate(ranking, 1):
         line = f"  {i:2d}. {entry['name']:<36} {entry['predicted_return']:9.1f}   [{entry['representation']}]"
         if entry.get("gp_mean") is not None:
-            line += f"   GP {entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
+            source = "line" if entry.get("predictor") == "estimate" else "GP"
+            line += f"   {source} {entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
         typer.echo(line)
         if entry.get("warning"):
             typer.secho(f"      ! {entry['warning']}", fg=typer.colors.YELLOW)

@@ -16,7 +16,8 @@ import numpy as np
 
 from pi2vec_core.active_selection import RULES, acquisition, recommend_batch, ucb_beta
 from pi2vec_core.study import ESTIMATE_ORDERS, StudyConfig, gp_mean_ranks, rank_new_policies
-from pi2vec_core.uncertainty import Evidence, GPConfig, interval, nearest_policies, ope_prior_mean, posterior, range_warning
+from pi2vec_core.uncertainty import (Evidence, GPConfig, interval, line_intervals, nearest_policies, ope_prior_mean,
+                                     posterior, range_warning)
 
 PRIORS = ("none", "fqe")
 # "ranking": the unmeasured policies in the order `pi2vec rank` gives them (re-ranked after every
@@ -71,7 +72,9 @@ class RankedPolicy:
     """One unmeasured policy. ``index`` is its row in the new policies; ``neighbours`` holds
     (row in the measured policies, distance) pairs, nearest first; ``predictor`` is what made
     ``predicted_return`` ("gp", "ridge", or "estimate": a fixed estimate's order, calibrated) and
-    ``gp_noise_fraction`` the GP's share of noise."""
+    ``gp_noise_fraction`` the GP's share of noise. With "estimate", ``gp_mean`` / ``gp_low`` /
+    ``gp_high`` are the monotone line's prediction and interval (``uncertainty.line_intervals``):
+    the GP's would be centred elsewhere."""
 
     index: int
     predicted_return: float
@@ -136,6 +139,10 @@ def rank_with_intervals(
     if predictor == "gp":
         predicted = post.mean[len(values):]
     low, high = interval(post.mean, post.std, selection.level)
+    means = post.mean.copy()
+    if predictor == "estimate":  # the interval of the line that predicts, centred on its prediction
+        line, line_low, line_high = line_intervals(fitted[chosen], values, new[chosen], selection.level)
+        means[len(values):], low[len(values):], high[len(values):] = line, line_low, line_high
     order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
                         else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))
     ranked = []
@@ -144,7 +151,7 @@ def rank_with_intervals(
     for q in np.lexsort((ties, -predicted)):
         g = len(values) + q
         warning = range_warning(float(predicted[q]), values)
-        ranked.append(RankedPolicy(int(q), float(predicted[q]), float(post.mean[g]), float(low[g]), float(high[g]),
+        ranked.append(RankedPolicy(int(q), float(predicted[q]), float(means[g]), float(low[g]), float(high[g]),
                                    warning, tuple((int(i), float(d)) for i, d in zip(order[q], distances[q])),
                                    predictor, post.noise_fraction))
     return chosen, ranked

@@ -21,6 +21,7 @@ from pi2vec_core.study import (
     ACTION_MSE,
     ACTION_MSE_FIT,
     ACTIONS,
+    ESTIMATE_ORDERS,
     FQE,
     FQE_FIT,
     PsiLabel,
@@ -29,7 +30,7 @@ from pi2vec_core.study import (
     ranking_representation,
     run_study,
 )
-from pi2vec_core.uncertainty import CalibrationResult, Evidence, GPConfig, calibration
+from pi2vec_core.uncertainty import CalibrationResult, Evidence, GPConfig, calibration, line_calibration
 
 # 3 repeats from one optimiser start: ~9 GP fits, about a second (30 fits with restarts took 18 s)
 CALIBRATION_REPEATS = 3
@@ -154,7 +155,10 @@ def answer_setting(snapshot: SettingSnapshot, study: StudyConfig, selection: Sel
     results = run_study(snapshot.values, fitted, best_phi, unfitted, study, snapshot.candidates, evidence, memo)
     chosen, ranked = rank_setting(snapshot, study, selection)
     checked = None
-    if measured.sum() >= max(study.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
+    if measured.sum() >= max(study.folds, 3) and chosen in ESTIMATE_ORDERS:  # the line's intervals
+        checked = line_calibration(fitted[chosen], evidence, study.folds, min(study.repeats, CALIBRATION_REPEATS),
+                                   study.seed, selection.level)
+    elif measured.sum() >= max(study.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
         checked = calibration(fitted[chosen], evidence, study.folds, min(study.repeats, CALIBRATION_REPEATS),
                               study.seed, GPConfig(level=selection.level, restarts=0, seed=study.seed,
                                                    calibrate=selection.calibrate))

@@ -26,7 +26,7 @@ from pi2vec_core.evaluation import (
     score_predictions,
     select_representation,
 )
-from pi2vec_core.uncertainty import MIN_POLICIES_TO_FIT, Evidence, GPConfig, Posterior, posterior
+from pi2vec_core.uncertainty import MIN_POLICIES_TO_FIT, MONOTONE_LINE, Evidence, GPConfig, Posterior, posterior
 
 BEST_PHI = "π2vec BEST-φ"
 ACTIONS = "Actions"
@@ -44,7 +44,7 @@ JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into 
 ACTION_MSE_ORDER = "action MSE (its order)"
 FQE_ORDER = "FQE (its order)"
 ESTIMATE_ORDERS = {ACTION_MSE_ORDER: (ACTION_MSE_FIT, -1.0), FQE_ORDER: (FQE_FIT, 1.0)}  # from: (column, sign)
-ORDER_REGRESSION = RegressionConfig(alpha=0.0, monotone=True)
+ORDER_REGRESSION = MONOTONE_LINE  # its intervals: uncertainty.line_intervals
 
 # The product's answer: which representations the ranking chooses among by inner CV.
 ANSWERS = {

@@ -38,7 +38,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Kernel, Matern, WhiteKernel
 
-from pi2vec_core.evaluation import CVResult, collect_folds, cv_splits
+from pi2vec_core.evaluation import CVResult, RegressionConfig, collect_folds, cv_splits, fit_regressor
 from pi2vec_core.validation import check_finite, check_rank
 
 KERNELS = ("matern", "independent")
@@ -366,3 +366,54 @@ def calibration(
     low, high = interval(cv.predictions, stds, config.level)
     inside = (means >= low) & (means <= high)
     return CalibrationResult(float(inside.mean()), config.level, cv, stds, float(np.mean(high - low)))
+
+
+MONOTONE_LINE = RegressionConfig(alpha=0.0, monotone=True)
+
+
+def line_intervals(column: np.ndarray, values: np.ndarray, new_column: np.ndarray,
+                   level: float = 0.9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(prediction, low, high) of the monotone line (a fixed estimate's column calibrated to returns)
+    for ``new_column``: the least-squares prediction interval of a line fitted to ``values``, with
+    Student's t on its residuals' degrees of freedom (n − 2, or n − 1 where the slope is clipped to 0
+    and the line is the mean). Unbounded with too few policies to estimate a residual.
+
+    Args:
+      column: [n, 1] the measured policies' estimate; values: [n] their returns; new_column: [q, 1].
+    """
+    fit = fit_regressor(column, values, MONOTONE_LINE)
+    mean = fit.predict(new_column)
+    x, x_new = np.asarray(column, dtype=float)[:, 0], np.asarray(new_column, dtype=float)[:, 0]
+    sloped = fit.coef[0] > 0
+    dof = len(values) - (2 if sloped else 1)
+    if dof < 1:
+        return mean, np.full_like(mean, -np.inf), np.full_like(mean, np.inf)
+    residual = np.sqrt(np.sum((values - fit.predict(column)) ** 2) / dof)
+    spread = np.sum((x - x.mean()) ** 2)
+    leverage = 1 / len(values) + ((x_new - x.mean()) ** 2 / spread if sloped and spread > 0 else 0.0)
+    half = stats.t.ppf(0.5 + level / 2, dof) * residual * np.sqrt(1 + leverage)
+    return mean, mean - half, mean + half
+
+
+def line_calibration(column: np.ndarray, evidence: Evidence, folds: int = 3, repeats: int = 1, seed: int = 0,
+                     level: float = 0.9) -> CalibrationResult:
+    """``calibration`` for the monotone line's intervals (``line_intervals``) instead of the GP's: the
+    same folds; ``stds`` holds each held-out interval's half-width over the normal quantile."""
+    measured = evidence.measured
+    if len(measured) < max(folds, 3):
+        raise ValueError(f"{len(measured)} measured policies: calibration needs at least {max(folds, 3)}")
+    x, means = column[measured], np.asarray(evidence.means, dtype=float)[measured]
+    splits = cv_splits(len(measured), folds, repeats, seed)
+    lows, highs = np.full((repeats, len(measured)), np.nan), np.full((repeats, len(measured)), np.nan)
+    for_split = iter(range(len(splits)))
+
+    def predict_fold(train, test):
+        mean, low, high = line_intervals(x[train], means[train], x[test], level)
+        row = next(for_split) // folds
+        lows[row, test], highs[row, test] = low, high
+        return mean
+
+    cv = collect_folds(means, splits, folds, predict_fold)
+    inside = (means >= lows) & (means <= highs)
+    z = stats.norm.ppf(0.5 + level / 2)
+    return CalibrationResult(float(inside.mean()), level, cv, (highs - lows) / (2 * z), float(np.mean(highs - lows)))

@@ -34,7 +34,8 @@ def results_table(evaluation: dict) -> list[list[str]]:
 def interval_cell(entry: dict) -> str:
     if entry.get("gp_mean") is None:
         return ""
-    return f"{entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
+    source = "line " if entry.get("predictor") == "estimate" else ""  # the column holds the line's interval then
+    return f"{source}{entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
 
 
 def neighbours_cell(entry: dict) -> str:
@@ -80,7 +81,8 @@ def predictor_phrase(configured: str, ranking: list[dict], ranked_with: str = ""
     if used == "gp":
         return "the GP's posterior mean"
     if used == "estimate":
-        return "the estimate's own order (a line with a non-negative slope puts it in returns; the GP gives the intervals)"
+        return ("the estimate's own order (a line with a non-negative slope puts it in returns; the intervals are "
+                "that line's)")
     if configured == "gp":
         return ("ridge regression: the GP mean was not used, as on the measured policies it predicted no better "
                 "than the ridge left-one-out, or its noise term explains most of their variance "
@@ -96,7 +98,8 @@ def markdown(run_id: str, evaluation: dict) -> str:
     lines += frames_lines(evaluation)
     calibrated = evaluation.get("calibration")
     if calibrated:
-        lines += ["", f"GP intervals on {calibrated['representation']}: {calibrated['level']:.0%} intervals cover "
+        lines += ["", f"{calibrated.get('method', 'GP')} intervals on {calibrated['representation']}: "
+                      f"{calibrated['level']:.0%} intervals cover "
                       f"{calibrated['coverage']:.0%} of {calibrated['predictions']} held-out measured returns "
                       f"(mean width {calibrated['mean_width']:.1f})."]
     for line in (demonstrations_line(evaluation), answer_line(evaluation)):

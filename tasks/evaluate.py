@@ -15,7 +15,7 @@ from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.setting import SettingSnapshot, answer_setting, check_enough_measured, with_estimates
-from pi2vec_core.study import ACTION_MSE, PsiLabel, StudyConfig, answer_row, run_study
+from pi2vec_core.study import ACTION_MSE, ESTIMATE_ORDERS, PsiLabel, StudyConfig, answer_row, run_study
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
@@ -82,14 +82,15 @@ def evaluate(
     calibrated = None
     if answer.calibration is not None:
         checked = answer.calibration
-        gp_name = f"GP on {chosen}"
+        method = "line" if chosen in ESTIMATE_ORDERS else "GP"  # whose intervals the ranking shows
+        gp_name = f"{method} on {chosen}"
         for metric in METRICS:
             s = checked.cv.summary[metric]
             metrics.append((gp_name, setting, metric, s.mean, s.low, s.high, s.folds))
         metrics.append((gp_name, setting, "coverage", checked.coverage, None, None, checked.cv.predictions.size))
         rows.append({"representation": gp_name, **{m: vars(checked.cv.summary[m]) for m in METRICS},
                      "oof": [float(v) for v in checked.cv.predictions[0]], "chosen": [], "scale": "return"})
-        calibrated = {"representation": chosen, "coverage": checked.coverage, "level": checked.level,
+        calibrated = {"representation": chosen, "method": method, "coverage": checked.coverage, "level": checked.level,
                       "predictions": int(checked.cv.predictions.size), "mean_width": checked.mean_width}
     catalog.write_results(run_id, predictions, metrics)
     catalog.write_intervals(run_id, ranking)

@@ -254,6 +254,13 @@ def test_best_with_estimates_ranks_by_action_mse_order_where_it_wins_and_never_b
     assert answer.chosen == ACTION_MSE_ORDER
     assert [r.predictor for r in answer.ranked] == ["estimate"] * 4
     assert "the estimate's own order" in predictor_phrase("gp", [{"predictor": "estimate"}])
+    # its intervals are the line's, centred on the prediction, and checked on held-out folds as the GP's are
+    assert all(r.gp_low < r.predicted_return == r.gp_mean < r.gp_high for r in answer.ranked)
+    assert answer.calibration is not None and answer.calibration.cv.predictions.shape == (3, 8)
+    assert 0.5 <= answer.calibration.coverage <= 1.0
+    from pi2vec_core.uncertainty import line_calibration
+    expected = line_calibration(snapshot.rows(snapshot.measured)[ACTION_MSE_ORDER], snapshot.evidence(), 3, 3, 0)
+    np.testing.assert_allclose(answer.calibration.stds, expected.stds)
     assert [8 + r.index for r in answer.ranked] == [int(i) for i in 8 + np.argsort(error[8:])]
     assert ACTION_MSE_ORDER not in answer.results  # the order's table row is the no-fit one
     row = answer.results[answer_row("best-with-estimates", "gp")]

@@ -185,3 +185,34 @@ def test_calibration_rescales_the_variance_by_the_shrunk_leave_one_out_residuals
     expected = (np.sum(z**2) + CALIBRATION_PSEUDO_POLICIES) / (10 + CALIBRATION_PSEUDO_POLICIES)
     assert CALIBRATION_BOUNDS[0] < expected < CALIBRATION_BOUNDS[1]
     assert post.variance_scale == pytest.approx(expected, rel=1e-6)
+
+
+def test_line_intervals_cover_at_their_level_on_a_noisy_line_and_widen_away_from_the_data():
+    """Known answer: returns = 2x + 1 + N(0, 1) on 8 policies; over 2,000 draws the 90% prediction
+    intervals of a new policy cover its return 90% of the time, wider far from the measured x."""
+    from pi2vec_core.uncertainty import line_intervals
+
+    rng = np.random.default_rng(0)
+    inside, widths = [], []
+    x = np.linspace(0.0, 1.0, 8)[:, None]
+    new = np.array([[0.5], [3.0]])
+    for _ in range(2_000):
+        values = 2 * x[:, 0] + 1 + rng.normal(size=8)
+        truth = 2 * new[:, 0] + 1 + rng.normal(size=2)
+        _, low, high = line_intervals(x, values, new, 0.9)
+        inside.append((low <= truth) & (truth <= high))
+        widths.append(high - low)
+    coverage = np.mean(inside, axis=0)
+    assert np.all(np.abs(coverage - 0.9) < 0.025), coverage
+    assert np.mean(widths, axis=0)[1] > 1.5 * np.mean(widths, axis=0)[0]
+
+
+def test_line_intervals_of_a_clipped_slope_are_the_mean_with_t_on_n_minus_1_and_unbounded_below_two():
+    from pi2vec_core.uncertainty import line_intervals
+
+    values = np.array([4.0, 3.0, 2.0, 1.0])  # falls with the estimate: the slope is clipped to 0
+    mean, low, high = line_intervals(np.arange(4.0)[:, None], values, np.array([[10.0]]), 0.9)
+    half = stats.t.ppf(0.95, 3) * values.std(ddof=1) * np.sqrt(1 + 1 / 4)
+    np.testing.assert_allclose([mean[0], low[0], high[0]], [2.5, 2.5 - half, 2.5 + half])
+    _, low, high = line_intervals(np.array([[1.0]]), np.array([3.0]), np.array([[2.0]]), 0.9)
+    assert low[0] == -np.inf and high[0] == np.inf
