@@ -118,7 +118,7 @@ def result_path(work: Path, setting: str, arm: str, answer: str) -> Path:
 def study(args: argparse.Namespace, work: Path) -> None:
     from storage.importers import import_dataset
 
-    costs = json.loads((work / "costs.json").read_text()) if (work / "costs.json").exists() else {}
+    (work / "locks").mkdir(parents=True, exist_ok=True)
     for setting in args.settings:
         pending = [(arm, answer) for arm in args.arms for answer in args.answers
                    if not result_path(work, setting, arm, answer).exists()]
@@ -136,9 +136,20 @@ def study(args: argparse.Namespace, work: Path) -> None:
             cost[f"{arm} {answer}{TAG}"] = time.perf_counter() - started
             print(f"[{setting}] {arm} {answer}: {time.perf_counter() - started:.0f} s", flush=True)
             del evaluation
-        before = costs.get(setting, {})  # the run that did the work keeps its figure (a resumed part costs ~0 s)
+        record_costs(work, setting, cost)
+
+
+def record_costs(work: Path, setting: str, cost: dict[str, float]) -> None:
+    """Merge one setting's part costs into costs.json, re-read under a lock: a second process on the
+    store (--prepare-only, another answer rule) keeps its entries. The run that did the work keeps
+    its figure (a resumed part costs ~0 s)."""
+    path = work / "costs.json"
+    with (work / "locks").joinpath("costs").open("w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        costs = json.loads(path.read_text()) if path.exists() else {}
+        before = costs.get(setting, {})
         costs[setting] = {**before, **{k: round(max(v, before.get(k, 0))) for k, v in cost.items()}}
-        (work / "costs.json").write_text(json.dumps(costs, indent=1))
+        path.write_text(json.dumps(costs, indent=1))
 
 
 def summary(evaluation: dict) -> dict[str, dict[str, tuple[float, float, float]]]:
