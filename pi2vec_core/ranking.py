@@ -72,7 +72,7 @@ class RankedPolicy:
     """One unmeasured policy. ``index`` is its row in the new policies; ``neighbours`` holds
     (row in the measured policies, distance) pairs, nearest first; ``predictor`` is what made
     ``predicted_return`` ("gp", "ridge", or "estimate": a fixed estimate's order, calibrated) and
-    ``gp_noise_fraction`` the GP's share of noise. With "estimate", ``gp_mean`` / ``gp_low`` /
+    ``gp_noise_fraction`` the GP's share of noise (0 with no GP). With "estimate", ``gp_mean`` / ``gp_low`` /
     ``gp_high`` are the monotone line's prediction and interval (``uncertainty.line_intervals``):
     the GP's would be centred elsewhere."""
 
@@ -121,39 +121,35 @@ def rank_with_intervals(
       (representation used, ranked policies), ordered by the ridge's prediction or, with
       ``study.predictor = "gp"``, by the GP's mean where it predicts the measured policies at
       least as well as the ridge (``study.gp_mean_ranks``; else by the ridge). A fixed estimate's
-      order (``study.ESTIMATE_ORDERS``) ranks in that order; the GP gives only its intervals.
+      order (``study.ESTIMATE_ORDERS``) ranks in that order, with the line's intervals (no GP).
     """
     chosen, predicted = rank_new_policies(values, fitted, new, candidates, study)
-    features = np.concatenate([fitted[chosen], new[chosen]])
     num_new = len(new[chosen])
-    evidence = Evidence(np.concatenate([counts, np.zeros(num_new, dtype=int)]),
-                        np.concatenate([values, np.zeros(num_new)]), episode_variance)
-    post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed,
-                                                        calibrate=selection.calibrate))
-    if chosen in ESTIMATE_ORDERS:
-        predictor = "estimate"
-    elif study.predictor == "gp" and gp_mean_ranks(post, fitted[chosen], values, study.alpha):
-        predictor = "gp"
+    if chosen in ESTIMATE_ORDERS:  # no GP: the interval of the line that predicts, centred on its prediction
+        predictor, noise_fraction = "estimate", 0.0
+        means, low, high = line_intervals(fitted[chosen], values, new[chosen], selection.level)
     else:
-        predictor = "ridge"
-    if predictor == "gp":
-        predicted = post.mean[len(values):]
-    low, high = interval(post.mean, post.std, selection.level)
-    means = post.mean.copy()
-    if predictor == "estimate":  # the interval of the line that predicts, centred on its prediction
-        line, line_low, line_high = line_intervals(fitted[chosen], values, new[chosen], selection.level)
-        means[len(values):], low[len(values):], high[len(values):] = line, line_low, line_high
+        features = np.concatenate([fitted[chosen], new[chosen]])
+        evidence = Evidence(np.concatenate([counts, np.zeros(num_new, dtype=int)]),
+                            np.concatenate([values, np.zeros(num_new)]), episode_variance)
+        post = posterior(features, evidence, None, GPConfig(level=selection.level, seed=study.seed,
+                                                            calibrate=selection.calibrate))
+        gp = study.predictor == "gp" and gp_mean_ranks(post, fitted[chosen], values, study.alpha)
+        predictor, noise_fraction = ("gp" if gp else "ridge"), post.noise_fraction
+        low, high = (bound[len(values):] for bound in interval(post.mean, post.std, selection.level))
+        means = post.mean[len(values):]
+        if gp:
+            predicted = means
     order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
                         else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))
     ranked = []
     # an estimate's order breaks the ties of its line (a slope clipped to 0 predicts one return for all)
     ties = -new[chosen][:, 0] if predictor == "estimate" else np.zeros(num_new)
     for q in np.lexsort((ties, -predicted)):
-        g = len(values) + q
         warning = range_warning(float(predicted[q]), values)
-        ranked.append(RankedPolicy(int(q), float(predicted[q]), float(means[g]), float(low[g]), float(high[g]),
+        ranked.append(RankedPolicy(int(q), float(predicted[q]), float(means[q]), float(low[q]), float(high[q]),
                                    warning, tuple((int(i), float(d)) for i, d in zip(order[q], distances[q])),
-                                   predictor, post.noise_fraction))
+                                   predictor, noise_fraction))
     return chosen, ranked
 
 

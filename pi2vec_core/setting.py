@@ -155,13 +155,13 @@ def answer_setting(snapshot: SettingSnapshot, study: StudyConfig, selection: Sel
     results = run_study(snapshot.values, fitted, best_phi, unfitted, study, snapshot.candidates, evidence, memo)
     chosen, ranked = rank_setting(snapshot, study, selection)
     checked = None
-    if measured.sum() >= max(study.folds, 3) and chosen in ESTIMATE_ORDERS:  # the line's intervals
-        checked = line_calibration(fitted[chosen], evidence, study.folds, min(study.repeats, CALIBRATION_REPEATS),
-                                   study.seed, selection.level)
-    elif measured.sum() >= max(study.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
-        checked = calibration(fitted[chosen], evidence, study.folds, min(study.repeats, CALIBRATION_REPEATS),
-                              study.seed, GPConfig(level=selection.level, restarts=0, seed=study.seed,
-                                                   calibrate=selection.calibrate))
+    if measured.sum() >= max(study.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy
+        repeats = min(study.repeats, CALIBRATION_REPEATS)
+        checked = (line_calibration(fitted[chosen], evidence, study.folds, repeats, study.seed, selection.level)
+                   if chosen in ESTIMATE_ORDERS else  # the intervals the ranking shows: the line's
+                   calibration(fitted[chosen], evidence, study.folds, repeats, study.seed,
+                               GPConfig(level=selection.level, restarts=0, seed=study.seed,
+                                        calibrate=selection.calibrate)))
     return SettingAnswer(results, chosen, tuple(ranked), checked)
 
 

@@ -44,7 +44,6 @@ JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into 
 ACTION_MSE_ORDER = "action MSE (its order)"
 FQE_ORDER = "FQE (its order)"
 ESTIMATE_ORDERS = {ACTION_MSE_ORDER: (ACTION_MSE_FIT, -1.0), FQE_ORDER: (FQE_FIT, 1.0)}  # from: (column, sign)
-ORDER_REGRESSION = MONOTONE_LINE  # its intervals: uncertainty.line_intervals
 
 # The product's answer: which representations the ranking chooses among by inner CV.
 ANSWERS = {
@@ -167,8 +166,8 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
 
 
 def candidate_regressions(names, config: StudyConfig) -> dict[str, RegressionConfig]:
-    """Each candidate's regressor: the ridge of the study, or ORDER_REGRESSION for an estimate's order."""
-    return {name: ORDER_REGRESSION if name in ESTIMATE_ORDERS else RegressionConfig(alpha=config.alpha)
+    """Each candidate's regressor: the ridge of the study, or MONOTONE_LINE for an estimate's order."""
+    return {name: MONOTONE_LINE if name in ESTIMATE_ORDERS else RegressionConfig(alpha=config.alpha)
             for name in names}
 
 
@@ -288,7 +287,7 @@ def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence,
         name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
         chosen.append(name)
         if name in ESTIMATE_ORDERS:  # from one training policy too: then its return
-            return fit_regressor(pool[name][train], values[train], ORDER_REGRESSION).predict(pool[name][test])
+            return fit_regressor(pool[name][train], values[train], MONOTONE_LINE).predict(pool[name][test])
         counts = np.array(evidence.counts)
         counts[test] = 0
         fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,

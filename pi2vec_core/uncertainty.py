@@ -324,7 +324,8 @@ class CalibrationResult:
       level: the nominal level.
       cv: NMAE / Spearman / regret@1 of the out-of-fold posterior means, on the same folds as
         ``evaluation.cross_validate`` with the same folds, repeats and seed.
-      stds: [R, P] out-of-fold predictive std of a measured return (value + measurement noise).
+      stds: [R, P] out-of-fold predictive std of a measured return (value + measurement noise); for
+        the line's intervals (``line_calibration``), the interval's half-width over the normal quantile.
       mean_width: mean interval width over held-out predictions.
     """
 
@@ -346,6 +347,20 @@ def calibration(
     """K-fold check of the intervals: fit on the training folds, test whether each held-out
     policy's measured return falls in its interval (value uncertainty + its measurement noise).
     Only measured policies take part."""
+
+    def gp_fold(x, counts, means, train, test):
+        held_out = counts.copy()
+        held_out[test] = 0
+        post = posterior(x, Evidence(held_out, means, evidence.episode_variance), None, config)
+        return post.mean[test], post.measurement_std(counts, evidence.episode_variance)[test]
+
+    return held_out_check(features, evidence, folds, repeats, seed, config.level, gp_fold)
+
+
+def held_out_check(features: np.ndarray, evidence: Evidence, folds: int, repeats: int, seed: int, level: float,
+                   predict_fold) -> CalibrationResult:
+    """The K-fold interval check that the GP's and the line's intervals share: ``predict_fold(x, counts,
+    means, train, test) -> (mean, std)`` of the held-out policies, the interval being mean ± z·std."""
     measured = evidence.measured
     if len(measured) < max(folds, 3):
         raise ValueError(f"{len(measured)} measured policies: calibration needs at least {max(folds, 3)}")
@@ -355,17 +370,15 @@ def calibration(
     stds = np.full((repeats, len(measured)), np.nan)
     for_split = iter(range(len(splits)))
 
-    def predict_fold(train, test):
-        held_out = counts.copy()
-        held_out[test] = 0
-        post = posterior(x, Evidence(held_out, means, evidence.episode_variance), None, config)
-        stds[next(for_split) // folds, test] = post.measurement_std(counts, evidence.episode_variance)[test]
-        return post.mean[test]
+    def one_fold(train, test):
+        mean, std = predict_fold(x, counts, means, train, test)
+        stds[next(for_split) // folds, test] = std
+        return mean
 
-    cv = collect_folds(means, splits, folds, predict_fold)
-    low, high = interval(cv.predictions, stds, config.level)
+    cv = collect_folds(means, splits, folds, one_fold)
+    low, high = interval(cv.predictions, stds, level)
     inside = (means >= low) & (means <= high)
-    return CalibrationResult(float(inside.mean()), config.level, cv, stds, float(np.mean(high - low)))
+    return CalibrationResult(float(inside.mean()), level, cv, stds, float(np.mean(high - low)))
 
 
 MONOTONE_LINE = RegressionConfig(alpha=0.0, monotone=True)
@@ -397,23 +410,12 @@ def line_intervals(column: np.ndarray, values: np.ndarray, new_column: np.ndarra
 
 def line_calibration(column: np.ndarray, evidence: Evidence, folds: int = 3, repeats: int = 1, seed: int = 0,
                      level: float = 0.9) -> CalibrationResult:
-    """``calibration`` for the monotone line's intervals (``line_intervals``) instead of the GP's: the
+    """``calibration`` for the monotone line's intervals (``line_intervals``) instead of the GP's, on the
     same folds; ``stds`` holds each held-out interval's half-width over the normal quantile."""
-    measured = evidence.measured
-    if len(measured) < max(folds, 3):
-        raise ValueError(f"{len(measured)} measured policies: calibration needs at least {max(folds, 3)}")
-    x, means = column[measured], np.asarray(evidence.means, dtype=float)[measured]
-    splits = cv_splits(len(measured), folds, repeats, seed)
-    lows, highs = np.full((repeats, len(measured)), np.nan), np.full((repeats, len(measured)), np.nan)
-    for_split = iter(range(len(splits)))
-
-    def predict_fold(train, test):
-        mean, low, high = line_intervals(x[train], means[train], x[test], level)
-        row = next(for_split) // folds
-        lows[row, test], highs[row, test] = low, high
-        return mean
-
-    cv = collect_folds(means, splits, folds, predict_fold)
-    inside = (means >= lows) & (means <= highs)
     z = stats.norm.ppf(0.5 + level / 2)
-    return CalibrationResult(float(inside.mean()), level, cv, (highs - lows) / (2 * z), float(np.mean(highs - lows)))
+
+    def line_fold(x, counts, means, train, test):
+        mean, low, high = line_intervals(x[train], means[train], x[test], level)
+        return mean, (high - low) / (2 * z)
+
+    return held_out_check(column, evidence, folds, repeats, seed, level, line_fold)
