@@ -1,7 +1,8 @@
 """Landing to ranking: a checkpoint renamed into the watched folder, until its predicted rank is in DuckDB.
 
     .venv/bin/python bench/event_path.py [--config configs/quickstart.toml] [--landings 2]
-                                         [--modes resident process-per-run]
+                                         [--modes resident process-per-run] [--from-store DIR]
+                                         [--serve-log FILE]
 
 Runs what production runs, each as its own process: a local Prefect server, `pi2vec serve`
 (the event-triggered deployment) and `pi2vec watch` on a folder, over a store that already
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -91,8 +93,8 @@ def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[d
                                  *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
     rows = []
+    serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
     try:
-        serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
         wait_for(lambda: watch_log.first("watching"), 120, "the watcher", interval=0.2)
         wait_for(lambda: any(serve_log.first(line) for line in READY), 180, "the served deployments")
         for i in range(args.landings):
@@ -116,6 +118,9 @@ def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[d
     finally:
         for process in (serving, watching):
             stop(process)
+        if args.serve_log is not None:
+            with args.serve_log.open("a") as out:
+                out.writelines(f"{line}\n" for _, line in serve_log.lines)
     return rows
 
 
@@ -126,6 +131,10 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", default=["resident", "process-per-run"],
                         choices=["resident", "process-per-run"], help="`pi2vec serve` modes, run one after the other")
     parser.add_argument("--watch-interval", type=float, default=None, help="`pi2vec watch --interval` (default: its own)")
+    parser.add_argument("--serve-log", type=Path, default=None, help="append `pi2vec serve`'s output to this file")
+    parser.add_argument("--from-store", type=Path, default=None,
+                        help="a copy of this store (one that ran --config) instead of a cold run first; "
+                             "the base run then only reads its cache")
     args = parser.parse_args()
     columns = {}
     with tempfile.TemporaryDirectory(prefix="pi2vec-event-") as tmp:
@@ -138,6 +147,8 @@ def main() -> None:
         env = {**os.environ, "PREFECT_API_URL": url, "PREFECT_HOME": str(home)}
         common = ["--config", str(args.config), "--store", str(store), "--reports", str(work / "reports")]
         try:
+            if args.from_store is not None:
+                shutil.copytree(args.from_store, store, ignore=shutil.ignore_patterns("reports"))
             base = subprocess.run([sys.executable, "-m", "pi2vec_cli", "run", *common], cwd=REPO, env=env,
                                   capture_output=True, text=True)
             if base.returncode != 0:

@@ -277,10 +277,18 @@ class SuccessorFeatureModel(nn.Module):
             support = np.zeros((num_features, 0), np.float32)
         self.register_buffer("support", torch.as_tensor(support, dtype=torch.float32))
 
+    def joint_inputs(self, inputs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The network's input [K, M, D + A]: standardised state inputs [M, D] ⊕ actions [K, M, A]."""
+        states = ((inputs - self.input_mean) / self.input_std).expand(actions.shape[0], -1, -1)
+        return torch.cat([states, actions], dim=-1)
+
     def raw(self, inputs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Logits [K, M, N, B] (categorical) or values [K, M, N] (mean)."""
-        states = ((inputs - self.input_mean) / self.input_std).expand(self.num_policies, -1, -1)
-        out = self.mlp(torch.cat([states, actions], dim=-1))
+        return self.raw_joint(self.joint_inputs(inputs, actions.expand(self.num_policies, -1, -1)))
+
+    def raw_joint(self, joint: torch.Tensor) -> torch.Tensor:
+        """``raw`` from ``joint_inputs`` (training builds them once for the whole dataset)."""
+        out = self.mlp(joint)
         if self.config.head == "categorical":
             return out.view(*out.shape[:2], self.num_features, self.config.num_bins)
         return out
@@ -436,17 +444,18 @@ def _train(transitions, next_policy_actions, config, num_policies, num_features)
     ).to(device)
     target.load_state_dict(model.state_dict())
     target.requires_grad_(False)
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=True)
 
     def tensor(array: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(array), dtype=torch.float32, device=device)
 
-    inputs_t, actions_t = tensor(transitions.inputs_t), tensor(transitions.actions_t)
-    inputs_tp1, cumulants = tensor(transitions.inputs_tp1), tensor(transitions.cumulants_t)
+    # The networks' inputs for every transition, built once: each step only gathers its minibatch.
+    joint_t = model.joint_inputs(tensor(transitions.inputs_t), tensor(transitions.actions_t)[None])[0]
+    joint_tp1 = model.joint_inputs(tensor(transitions.inputs_tp1), tensor(next_policy_actions))
+    cumulants = tensor(transitions.cumulants_t)
     discounts = tensor(transitions.continues_t) * config.gamma
-    next_actions = tensor(next_policy_actions)
     generator = torch.Generator(device=device).manual_seed(config.seed + 1)
-    size = len(inputs_t)
+    size = len(joint_t)
 
     losses: list[float] = []
     window: list[torch.Tensor] = []
@@ -456,8 +465,8 @@ def _train(transitions, next_policy_actions, config, num_policies, num_features)
         index = torch.randint(size, (config.batch_size,), generator=generator, device=device)
         discount = discounts[index]
         with torch.no_grad():
-            next_out = target.raw(inputs_tp1[index], next_actions[:, index])
-        prediction = model.raw(inputs_t[index], actions_t[index].expand(num_policies, -1, -1))
+            next_out = target.raw_joint(joint_tp1[:, index])
+        prediction = model.raw_joint(joint_t[index].expand(num_policies, -1, -1))
         if config.head == "categorical":
             atoms = cumulants[index][None, :, :, None] + discount[None, :, None, None] * target.support
             target_probs = categorical_projection(
