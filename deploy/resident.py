@@ -24,6 +24,7 @@ from prefect.utilities.engine import propose_state_sync
 
 from deploy.serve import POLL_SECONDS, build_deployments, on_checkpoint
 from flows.pipeline import pipeline
+from tasks.training_processes import start_training_processes, use_training_processes
 
 logger = get_logger("pi2vec.resident")
 
@@ -68,6 +69,8 @@ def serve_resident(config_path: str, store: str, reports_root: str | None, inter
     """Register the deployments, then run what they schedule or trigger until ``keep_going()`` is false
     (or the process is stopped)."""
     flows = register(config_path, store, reports_root, interval, cron)
+    use_training_processes()
+    start_training_processes()  # warm before the first landing: its ψ would wait for the workers' imports
     logger.info("resident evaluator serving %d deployments; polling every %.1f s", len(flows), poll_seconds)
     with get_client(sync_client=True) as client:
         while keep_going():

@@ -60,7 +60,7 @@ def build_deployments(config_path: str, store: str, reports_root: str | None = N
     return rerank, landed
 
 
-POLL_SECONDS = 1.0  # how often the runner asks the server for triggered runs (Prefect's default: 10 s)
+POLL_SECONDS = 0.25  # how often the runner asks the server for triggered runs (Prefect's default: 10 s)
 
 
 def serve_pipeline(config_path: str, store: str, reports_root: str | None, interval: float | None = None,

@@ -44,6 +44,7 @@ from tasks.features import STATE_VIEW, encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile
 from tasks.report import report
+from tasks.training_processes import start_training_processes, use_training_processes
 
 
 @dataclass(frozen=True)
@@ -424,6 +425,9 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
                 dask_workers) -> dict:
     catalog = Catalog(store)
     catalog.mark_interrupted_runs()  # we hold the lock: any 'running' run was killed
+    use_training_processes(0 if dask_address or dask_workers else None)  # Dask's workers are processes already
+    if extra_checkpoints:  # an add trains the new branches: the workers boot while the first stages run
+        start_training_processes(wait=False)
     registered = catalog.checkpoints()
     checkpoints = tuple(dict.fromkeys([*config.checkpoints, *registered, *(extra_checkpoints or [])]))
     config = PipelineConfig(**{**vars(config), "checkpoints": checkpoints})

@@ -597,7 +597,7 @@ def serve(
     config: Path = ConfigOption, store: Path = StoreOption, reports: Path = ReportsOption,
     interval: float = typer.Option(None, min=1, help="re-rank every N seconds"),
     cron: str = typer.Option(None, help="re-rank on a cron schedule, e.g. '0 * * * *'"),
-    poll: float = typer.Option(1.0, min=0.1, help="seconds between the runner's checks for triggered runs"),
+    poll: float = typer.Option(0.25, min=0.1, help="seconds between the runner's checks for triggered runs"),
     process_per_run: bool = typer.Option(False, "--process-per-run",
                                          help="run each flow run in a new process (Prefect's runner) instead of "
                                               "this warm one"),

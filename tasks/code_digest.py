@@ -20,6 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 PROJECT_PACKAGES = ("pi2vec_core", "pi2vec_domains", "storage", "tasks")
+# Where a task's code runs, not what it computes: editing it must not recompute every ψ. The training
+# pool runs the task's own function unchanged (tests/test_training_processes.py: the same Ψ bit for bit).
+EXECUTION_ONLY = frozenset({"tasks.training_processes"})
 # CPython 3.11's ast.parse is not thread-safe ("SystemError: AST constructor recursion depth
 # mismatch" when two task threads compute their keys at once, and Prefect then silently runs the
 # task without caching it): one digest at a time per process.
@@ -28,8 +31,8 @@ _DIGEST_LOCK = threading.RLock()
 
 @functools.cache
 def project_module_file(name: str) -> Path | None:
-    """The source file of project module ``name`` (None for a non-project or unknown module)."""
-    if name.split(".")[0] not in PROJECT_PACKAGES:
+    """The source file of project module ``name`` (None for a non-project, execution-only or unknown module)."""
+    if name.split(".")[0] not in PROJECT_PACKAGES or name in EXECUTION_ONLY:
         return None
     try:
         spec = importlib.util.find_spec(name)

@@ -27,6 +27,7 @@ from storage.files import atomic_file, resolve_in_store, sha256_json, store_rela
 from tasks.common import release_freed_memory
 from tasks.progress import task_logger
 from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile, TrainedPsi
+from tasks.training_processes import run_training
 
 
 ACT_BATCH = 64  # rows per forward pass: bounds frames and activations (same actions as 256 on the nets checked)
@@ -90,8 +91,9 @@ def train_psi(
     steps, canonical_rows = _dataset_arrays(store, dataset, canonical)
     with training_slot():  # the body runs only on a cache miss
         phi = read_matrix(resolve_in_store(store, features.path), "phi")
-        result, psi = policy_psi(phi, steps["action"], steps["is_last"], read_matrix(resolve_in_store(store, actions.path), "action"),
-                                 variant, config, canonical_rows, steps.get("is_terminal"), steps.get("final_step"))
+        result, psi = run_training(policy_psi, phi, steps["action"], steps["is_last"],
+                                   read_matrix(resolve_in_store(store, actions.path), "action"), variant, config,
+                                   canonical_rows, steps.get("is_terminal"), steps.get("final_step"))
     release_freed_memory()
     key = sha256_json([features.sha, actions.sha, variant, successor, canonical])[:16]
     out = Path(store) / "sf" / policy.policy_id / f"{key}.pt"
@@ -111,9 +113,9 @@ def train_fqe(store: str, policy: PolicyFile, dataset: DatasetRef, actions: Acti
     statistics = StateStatistics.from_observations(observations)
     inputs = (observations - statistics.mean) / statistics.std
     with training_slot():
-        value = policy_fqe_value(inputs, steps["action"], steps["reward"], steps["is_last"],
-                                 read_matrix(resolve_in_store(store, actions.path), "action"), config, canonical_rows,
-                                 steps.get("is_terminal"), steps.get("final_step"))
+        value = run_training(policy_fqe_value, inputs, steps["action"], steps["reward"], steps["is_last"],
+                             read_matrix(resolve_in_store(store, actions.path), "action"), config, canonical_rows,
+                             steps.get("is_terminal"), steps.get("final_step"))
     release_freed_memory()
     return float(value)
 

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 import threading
 import warnings
 from pathlib import Path
@@ -254,12 +255,19 @@ def pytest_configure(config):
 
 def started_by_this_session() -> set[int]:
     """Live processes whose environment carries this session's mark, less pytest itself, the Prefect
-    servers pytest runs in-process for its own flows and the session's shared server (they live as
-    long as the session)."""
+    servers pytest runs in-process for its own flows, the session's shared server and pytest's own
+    training processes (tasks/training_processes.py: they live as long as the session)."""
     mark, me = f"PI2VEC_TEST_SESSION={SESSION}".encode(), os.getpid()
-    return {pid for pid, environ, cmdline, parent in live_processes()
-            if pid != me and mark in environ and not (parent == me and b"uvicorn" in cmdline)
+    processes = [(pid, environ, cmdline, parent) for pid, environ, cmdline, parent in live_processes()
+                 if mark in environ]
+    helpers = {pid for pid, _, cmdline, parent in processes if parent == me and b"multiprocessing." in cmdline}
+    return {pid for pid, environ, cmdline, parent in processes
+            if pid != me and not (parent == me and b"uvicorn" in cmdline)
+            and pid not in helpers and parent not in helpers  # the forkserver, its workers, the resource tracker
             and not any(is_server_of(home, environ, cmdline) for home in _SHARED_HOMES)}
+
+
+LEFTOVER_GRACE_SECONDS = 5.0
 
 
 @pytest.fixture(autouse=True)
@@ -269,13 +277,19 @@ def no_process_outlives_its_test(request):
     before = started_by_this_session()
     yield
     left = started_by_this_session() - before
+    deadline = time.monotonic() + LEFTOVER_GRACE_SECONDS
+    while left and time.monotonic() < deadline:  # a run's forkserver ends a moment after the run does
+        time.sleep(0.1)
+        left &= started_by_this_session()
+    named = {}
     for pid in left:
         try:
+            named[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")[:120].decode(errors="replace")
             os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
+        except (ProcessLookupError, OSError):
             continue
-    if left:
-        warnings.warn(f"{request.node.nodeid} left processes {sorted(left)} running; killed")
+    if named:
+        warnings.warn(f"{request.node.nodeid} left processes {named} running; killed")
 
 
 def pytest_unconfigure(config):

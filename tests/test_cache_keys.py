@@ -40,6 +40,11 @@ def test_psi_training_does_not_depend_on_the_metaworld_domain():
     assert "pi2vec_domains.metaworld.envs" in code_modules(collect_dataset)
 
 
+def test_where_a_training_runs_is_not_part_of_its_key():
+    assert "tasks.training_processes" not in code_modules(train_psi)  # imported by tasks.policy, excluded
+    assert "pi2vec_core.successor" in code_modules(train_fqe)
+
+
 def test_upstream_tasks_do_not_depend_on_the_psi_trainer():
     for task in (act, collect_dataset, build_zoo, measure_return, encode_view, prepare_features):
         assert "pi2vec_core.successor" not in code_modules(task), task.name

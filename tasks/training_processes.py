@@ -1,0 +1,154 @@
+"""ψ and FQE trainings in worker processes, so that two trainings use two cores.
+
+Trainings in threads share one GIL: two 1,000-step trainings at the quickstart's sizes took 2.05 s
+side by side in threads and 1.55 s in two processes (bench/psi_processes.py). The pool starts
+once per process, from a forkserver (forking the multi-threaded flow process is unsafe) that has
+imported the training code, and stays warm: the resident evaluator starts it before the first
+landing. A worker runs the very function the thread would, with one torch thread, so Ψ is the
+same bit for bit. Workers ignore Ctrl-C (the parent stops them), exit when this process does (even
+by kill -9), and a worker that dies (an OOM kill) costs only the trainings it held: they are
+retried once on a fresh pool.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+import os
+import select
+import signal
+import threading
+import time
+from concurrent.futures.process import BrokenProcessPool
+
+from pi2vec_core.stopping import StopRequested, raise_if_stop_requested
+
+PRELOAD = ["pi2vec_core.representation", "torch._dynamo"]  # torch.optim imports _dynamo on first use (≈ 2 s)
+_LOCK = threading.Lock()
+_state = {"workers": 0, "pool": None}
+
+
+def configured_workers() -> int:
+    """$PI2VEC_TRAINING_PROCESSES (default: the cores; 0 trains in the calling thread)."""
+    value = os.environ.get("PI2VEC_TRAINING_PROCESSES")
+    try:
+        count = int(value) if value not in (None, "") else (os.cpu_count() or 1)
+    except ValueError:
+        raise ValueError(f"PI2VEC_TRAINING_PROCESSES={value!r}: give a number of processes (0: train in "
+                         "threads)") from None
+    if count < 0:
+        raise ValueError(f"PI2VEC_TRAINING_PROCESSES={value!r}: give 0 or more processes")
+    return count
+
+
+def use_training_processes(workers: int | None = None) -> None:
+    """Train in ``workers`` processes from now on (None: ``configured_workers()``; 0: in threads).
+    Called by the flow that runs the trainings in threads; elsewhere (a Dask worker, a task called
+    directly) trainings run in the calling thread."""
+    workers = configured_workers() if workers is None else workers
+    with _LOCK:
+        if workers == _state["workers"]:
+            return
+        old, _state["pool"] = _state["pool"], None
+        _state["workers"] = workers
+    _discard(old)
+
+
+def start_training_processes(wait: bool = True) -> None:
+    """Start the workers now, so that the first training finds them ready (``wait=False``: in the
+    background; starting takes a few seconds, most of it the forkserver's imports)."""
+    if not wait:
+        threading.Thread(target=start_training_processes, name="start-training-processes", daemon=True).start()
+        return
+    pool = _pool()
+    if pool is not None:
+        for _ in range(_state["workers"]):
+            pool.submit(os.getpid)
+
+
+def run_training(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` in a worker process (in this thread when none are in use). Ctrl-C or
+    SIGTERM in this process ends it within a fraction of a second: the workers are killed."""
+    for attempt in (1, 2):
+        pool = _pool()
+        if pool is None:
+            return fn(*args, **kwargs)
+        try:
+            return _wait(pool, pool.submit(fn, *args, **kwargs))
+        except BrokenProcessPool:
+            raise_if_stop_requested()  # the pool was killed because the run is stopping
+            _discard(pool)
+            if attempt == 2:
+                raise RuntimeError("a training worker process died twice (killed for memory?): lower the "
+                                   "dataset's size or set PI2VEC_TRAINING_PROCESSES=0") from None
+
+
+def training_process_ids() -> list[int]:
+    """The live workers' process ids (none before the first training or ``start_training_processes``)."""
+    pool = _state["pool"]
+    return sorted(pid for pid, process in (getattr(pool, "_processes", None) or {}).items() if process.is_alive())
+
+
+def stop_training_processes() -> None:
+    """Kill the workers (their trainings are lost; what finished is cached). The next training starts new ones."""
+    _discard(_state["pool"])
+
+
+def _wait(pool, future):
+    try:
+        while True:
+            try:
+                return future.result(timeout=0.2)
+            except concurrent.futures.TimeoutError:
+                raise_if_stop_requested()
+    except StopRequested:
+        _discard(pool)
+        raise
+
+
+def _pool() -> concurrent.futures.ProcessPoolExecutor | None:
+    with _LOCK:
+        if _state["workers"] and _state["pool"] is None:
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(PRELOAD)
+            _state["pool"] = concurrent.futures.ProcessPoolExecutor(
+                _state["workers"], mp_context=context, initializer=_worker_started, initargs=(os.getpid(),))
+        return _state["pool"]
+
+
+def _discard(pool) -> None:
+    """Forget ``pool`` and kill its workers: shutdown() alone would wait for a running training."""
+    if pool is None:
+        return
+    with _LOCK:
+        if _state["pool"] is pool:
+            _state["pool"] = None
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _worker_started(parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the whole group: the parent decides
+    threading.Thread(target=_exit_with, args=(parent,), name="exit-with-parent", daemon=True).start()
+
+
+def _exit_with(parent: int) -> None:
+    """End this worker, even mid-training, once ``parent`` (the process it trains for) is gone. Not
+    PR_SET_PDEATHSIG: a worker's own parent is the forkserver, which stays up while its workers do."""
+    try:
+        select.select([os.pidfd_open(parent)], [], [])  # readable when ``parent`` exits
+    except (AttributeError, OSError):  # no pidfd (not Linux ≥ 5.3): ask every half second
+        while _process_exists(parent):
+            time.sleep(0.5)
+    os._exit(1)
+
+
+def _process_exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
