@@ -5,9 +5,9 @@ side by side in threads and 1.55 s in two processes (bench/psi_processes.py). Th
 once per process, from a forkserver (forking the multi-threaded flow process is unsafe) that has
 imported the training code, and stays warm: the resident evaluator starts it before the first
 landing. A worker runs the very function the thread would, with one torch thread, so Ψ is the
-same bit for bit. Workers ignore Ctrl-C (the parent stops them), exit when this process does (even
-by kill -9), and a worker that dies (an OOM kill) costs only the trainings it held: they are
-retried once on a fresh pool.
+same bit for bit. Workers ignore Ctrl-C (the parent stops them) and exit when this process does
+(even by kill -9). A worker that dies (an OOM kill) breaks the whole pool: each training on it is
+retried once, alone in a pool of one, so a second death fails only the training that caused it.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import os
+import pickle
 import select
 import signal
 import threading
@@ -61,32 +62,43 @@ def start_training_processes(wait: bool = True) -> None:
         threading.Thread(target=start_training_processes, name="start-training-processes", daemon=True).start()
         return
     pool = _pool()
-    if pool is not None:
-        for _ in range(_state["workers"]):
-            pool.submit(os.getpid)
+    try:
+        # Jobs that outlast a worker's start: a job that had already ended would let the next reuse its worker.
+        for _ in range(_state["workers"] if pool is not None else 0):
+            pool.submit(time.sleep, 0.2)
+    except (RuntimeError, BrokenProcessPool):  # discarded meanwhile (a stop, another count): nothing to warm
+        pass
 
 
 def run_training(fn, *args, **kwargs):
     """``fn(*args, **kwargs)`` in a worker process (in this thread when none are in use). Ctrl-C or
     SIGTERM in this process ends it within a fraction of a second: the workers are killed."""
-    for attempt in (1, 2):
-        pool = _pool()
-        if pool is None:
-            return fn(*args, **kwargs)
-        try:
-            return _wait(pool, pool.submit(fn, *args, **kwargs))
-        except BrokenProcessPool:
-            raise_if_stop_requested()  # the pool was killed because the run is stopping
-            _discard(pool)
-            if attempt == 2:
-                raise RuntimeError("a training worker process died twice (killed for memory?): lower the "
-                                   "dataset's size or set PI2VEC_TRAINING_PROCESSES=0") from None
+    raise_if_stop_requested()
+    pool = _pool()
+    if pool is None:
+        return fn(*args, **kwargs)
+    try:
+        return _result(pool, fn, args, kwargs)
+    except _LostPool:
+        raise_if_stop_requested()  # the pool was killed because the run is stopping
+        _discard(pool)
+    # A worker died (an OOM kill, or the pool was replaced): every training on that pool lost its
+    # result. Retry alone, in a pool of one, so that a second death is this training's own.
+    alone = _new_pool(1)
+    try:
+        return _result(alone, fn, args, kwargs)
+    except _LostPool:
+        raise_if_stop_requested()
+        raise RuntimeError("a training's worker process died twice (killed for memory?): lower the dataset's "
+                           "size or set PI2VEC_TRAINING_PROCESSES=0 to train in threads") from None
+    finally:
+        _discard(alone)
 
 
 def training_process_ids() -> list[int]:
     """The live workers' process ids (none before the first training or ``start_training_processes``)."""
-    pool = _state["pool"]
-    return sorted(pid for pid, process in (getattr(pool, "_processes", None) or {}).items() if process.is_alive())
+    processes = list((getattr(_state["pool"], "_processes", None) or {}).items())
+    return sorted(pid for pid, process in processes if process.is_alive())
 
 
 def stop_training_processes() -> None:
@@ -94,25 +106,45 @@ def stop_training_processes() -> None:
     _discard(_state["pool"])
 
 
-def _wait(pool, future):
+class _LostPool(Exception):
+    """The pool died or was shut down under a training: its result is lost, not failed."""
+
+
+def _result(pool, fn, args, kwargs):
+    try:
+        future = pool.submit(_call, fn, args, kwargs)
+    except (RuntimeError, BrokenProcessPool):  # shut down by another thread meanwhile
+        raise _LostPool from None
     try:
         while True:
             try:
-                return future.result(timeout=0.2)
+                return pickle.loads(future.result(timeout=0.2))
             except concurrent.futures.TimeoutError:
                 raise_if_stop_requested()
     except StopRequested:
         _discard(pool)
         raise
+    except (BrokenProcessPool, concurrent.futures.CancelledError):
+        raise _LostPool from None
+
+
+def _call(fn, args, kwargs) -> bytes:
+    """In the worker: the result as plain pickle bytes. The executor's own pickler would send tensors
+    through shared memory (/dev/shm, 64 MiB in a default container)."""
+    return pickle.dumps(fn(*args, **kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _new_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(PRELOAD)
+    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_started,
+                                                  initargs=(os.getpid(),))
 
 
 def _pool() -> concurrent.futures.ProcessPoolExecutor | None:
     with _LOCK:
         if _state["workers"] and _state["pool"] is None:
-            context = multiprocessing.get_context("forkserver")
-            context.set_forkserver_preload(PRELOAD)
-            _state["pool"] = concurrent.futures.ProcessPoolExecutor(
-                _state["workers"], mp_context=context, initializer=_worker_started, initargs=(os.getpid(),))
+            _state["pool"] = _new_pool(_state["workers"])
         return _state["pool"]
 
 
@@ -123,9 +155,10 @@ def _discard(pool) -> None:
     with _LOCK:
         if _state["pool"] is pool:
             _state["pool"] = None
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        process.kill()
+    processes = getattr(pool, "_processes", None) or {}  # the dict itself: shutdown() waits for a starting worker
     pool.shutdown(wait=False, cancel_futures=True)
+    for process in list(processes.values()):
+        process.kill()
 
 
 def _worker_started(parent: int) -> None:

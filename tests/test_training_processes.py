@@ -111,6 +111,24 @@ def test_a_worker_killed_mid_training_costs_a_retry_not_the_result(two_workers):
     assert result["r"].loss_history == reference.loss_history
 
 
+def kill_own_worker() -> None:
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_a_training_that_kills_its_worker_twice_fails_alone(two_workers):
+    transitions, actions, config = small_problem(steps=3000)
+    reference = train_successor_features(transitions, actions, config)
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(r=run_training(train_successor_features, transitions,
+                                                                          actions, config)))
+    thread.start()
+    wait_until(training_process_ids, 60, "a worker")
+    with pytest.raises(RuntimeError, match="died twice"):
+        run_training(kill_own_worker)  # breaks the shared pool, then its own pool of one
+    thread.join(timeout=120)
+    assert result["r"].loss_history == reference.loss_history  # the innocent training, retried, is intact
+
+
 CHILD = """
 import sys, time
 from tasks.training_processes import start_training_processes, training_process_ids, use_training_processes
