@@ -15,7 +15,6 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import os
-import pickle
 import select
 import signal
 import threading
@@ -118,7 +117,7 @@ def _result(pool, fn, args, kwargs):
     try:
         while True:
             try:
-                return pickle.loads(future.result(timeout=0.2))
+                return future.result(timeout=0.2)
             except concurrent.futures.TimeoutError:
                 raise_if_stop_requested()
     except StopRequested:
@@ -128,10 +127,10 @@ def _result(pool, fn, args, kwargs):
         raise _LostPool from None
 
 
-def _call(fn, args, kwargs) -> bytes:
-    """In the worker: the result as plain pickle bytes. The executor's own pickler would send tensors
-    through shared memory (/dev/shm, 64 MiB in a default container)."""
-    return pickle.dumps(fn(*args, **kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+def _call(fn, args, kwargs):
+    """In the worker. The result goes back through the executor's pipe; a ψ model's tensors (well
+    under 1 MB each) pass through /dev/shm, as torch's multiprocessing sends tensors."""
+    return fn(*args, **kwargs)
 
 
 def _new_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
