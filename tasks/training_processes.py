@@ -100,11 +100,6 @@ def training_process_ids() -> list[int]:
     return sorted(pid for pid, process in processes if process.is_alive())
 
 
-def stop_training_processes() -> None:
-    """Kill the workers (their trainings are lost; what finished is cached). The next training starts new ones."""
-    _discard(_state["pool"])
-
-
 class _LostPool(Exception):
     """The pool died or was shut down under a training: its result is lost, not failed."""
 
