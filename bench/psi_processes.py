@@ -54,10 +54,6 @@ def main() -> None:
     cores = os.cpu_count() or 1
     config = SFConfig.fast(hidden_sizes=(128, 128), max_steps=args.steps, early_stopping_patience=None)
     problems = [problem(seed) for seed in range(args.trainings)]
-    use_training_processes(cores)
-    start_training_processes()
-    while len(training_process_ids()) < cores:
-        time.sleep(0.05)
     seconds = {"threads": 0.0, "processes": 0.0}
     reference = None
     for _ in range(args.rounds):

@@ -174,11 +174,6 @@ def run_and_print(config: Path, store: Path, reports: Path | None, refresh: bool
     started = time.perf_counter()
     from deploy.server import prefect_api
 
-    if extra and not (dask_address or dask_workers):  # an add trains: the workers import torch beside ours
-        from tasks.training_processes import start_training_processes, use_training_processes
-
-        use_training_processes()
-        start_training_processes(wait=False)
     phases, loaded = {}, {}
 
     def import_pipeline():  # while a temporary server boots, on the other core

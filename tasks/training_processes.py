@@ -1,7 +1,7 @@
 """ψ and FQE trainings in worker processes, so that two trainings use two cores.
 
-Trainings in threads share one GIL: two 1,000-step trainings at the quickstart's sizes took 2.05 s
-side by side in threads and 1.55 s in two processes (bench/psi_processes.py). The pool starts
+Trainings in threads share one GIL: six 1,000-step trainings at the quickstart's sizes, two at a
+time, took 7.44 s in threads and 4.99 s in two processes (bench/psi_processes.py, docs/BENCHMARKS.md). The pool starts
 once per process, from a forkserver (forking the multi-threaded flow process is unsafe) that has
 imported the training code, and stays warm: the resident evaluator starts it before the first
 landing. A worker runs the very function the thread would, with one torch thread, so Ψ is the
@@ -106,7 +106,7 @@ class _LostPool(Exception):
 
 def _result(pool, fn, args, kwargs):
     try:
-        future = pool.submit(_call, fn, args, kwargs)
+        future = pool.submit(fn, *args, **kwargs)  # a ψ model's tensors come back through /dev/shm (< 1 MB)
     except (RuntimeError, BrokenProcessPool):  # shut down by another thread meanwhile
         raise _LostPool from None
     try:
@@ -120,12 +120,6 @@ def _result(pool, fn, args, kwargs):
         raise
     except (BrokenProcessPool, concurrent.futures.CancelledError):
         raise _LostPool from None
-
-
-def _call(fn, args, kwargs):
-    """In the worker. The result goes back through the executor's pipe; a ψ model's tensors (well
-    under 1 MB each) pass through /dev/shm, as torch's multiprocessing sends tensors."""
-    return fn(*args, **kwargs)
 
 
 def _new_pool(workers: int) -> concurrent.futures.ProcessPoolExecutor:
@@ -176,6 +170,6 @@ def _process_exists(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+    except PermissionError:  # alive, someone else's
+        pass
     return True

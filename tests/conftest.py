@@ -286,7 +286,7 @@ def no_process_outlives_its_test(request):
         try:
             named[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")[:120].decode(errors="replace")
             os.kill(pid, signal.SIGKILL)
-        except (ProcessLookupError, OSError):
+        except OSError:  # gone meanwhile
             continue
     if named:
         warnings.warn(f"{request.node.nodeid} left processes {named} running; killed")
