@@ -10,11 +10,12 @@ in with `pi2vec import parquet`; then 14 camera-input CNN checkpoints (.pt2, sev
 depths, untrained: this measures cost, not ranking quality) with a returns CSV for all of them,
 and one cold `pi2vec add *.pt2 --returns returns.csv --timings` in a child process.
 
-Printed: the add's phases (its `--timings`) with the highest RSS sampled from /proc in each
-(every --sample seconds), its wall time, and its peak RSS from wait4() (the largest process of
-its tree, the temporary Prefect server included: that is the add). The logs and
-checkpoints are built once under --work and reused; the store is new on every run.
-Exit status 1 when the add's peak RSS is above 2 GB (the goal).
+Printed: the add's phases (its `--timings`) with the memory sampled from /proc in each (every
+--sample seconds), its wall time, and its peaks: its own process's RSS, and its whole tree's
+(the ψ workers and their forkserver, the temporary Prefect server: that is the add) as summed
+PSS, which counts pages the workers share with their forkserver once, and as summed RSS, which
+counts them in every process. The logs and checkpoints are built once under --work and reused;
+the store is new on every run. Exit status 1 when the tree's peak PSS is above 2 GB (the goal).
 """
 
 from __future__ import annotations
@@ -71,32 +72,65 @@ def status_bytes(pid: int, field: str) -> int:
     return 0
 
 
+def pss_bytes(pid: int) -> int:
+    """A process's proportional set size: pages shared with others (a forked worker's torch) count in shares."""
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def process_tree(root: int) -> list[int]:
+    """``root`` and every process below it (the training workers hang under their forkserver)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    tree, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        tree.append(pid)
+        todo.extend(children.get(pid, []))
+    return tree
+
+
 class MemorySampler(threading.Thread):
-    """One process's RSS over time (the exact peak comes from wait4 when it ends)."""
+    """The add's memory over time: its own RSS, and its whole tree's (the add, the training workers and
+    their forkserver, a temporary Prefect server) as the sum of RSS and of PSS."""
 
     def __init__(self, pid: int, every: float):
         super().__init__(daemon=True)
         self.pid, self.every, self.started = pid, every, time.perf_counter()
-        self.samples: list[tuple[float, int]] = []
+        self.samples: list[tuple[float, int, int, int]] = []  # (t, own RSS, tree RSS, tree PSS)
         self.done = threading.Event()
 
     def run(self) -> None:
         while not self.done.is_set():
-            self.samples.append((time.perf_counter() - self.started, status_bytes(self.pid, "VmRSS")))
+            tree = process_tree(self.pid)
+            self.samples.append((time.perf_counter() - self.started, status_bytes(self.pid, "VmRSS"),
+                                 sum(status_bytes(p, "VmRSS") for p in tree), sum(pss_bytes(p) for p in tree)))
             self.done.wait(self.every)
 
-    def peak_at(self) -> float:
-        return max(self.samples, key=lambda sample: sample[1], default=(0.0, 0))[0]
+    def peak(self, column: int) -> tuple[float, int]:
+        """(when, the highest sample) of column 1 (own RSS), 2 (tree RSS) or 3 (tree PSS)."""
+        sample = max(self.samples, key=lambda s: s[column], default=(0.0, 0, 0, 0))
+        return sample[0], sample[column]
 
-    def peak_per_phase(self, phases: dict[str, float]) -> list[tuple[str, float, int]]:
-        """(phase, seconds, peak RSS sampled in it), the phases laid end to end from the start (their
-        clock starts when the CLI is loaded, a fraction of a second after the process)."""
+    def peak_per_phase(self, phases: dict[str, float]) -> list[tuple[str, float, int, int]]:
+        """(phase, seconds, own and tree PSS peaks sampled in it), the phases laid end to end from the
+        start (their clock starts when the CLI is loaded, a fraction of a second after the process)."""
         out, start = [], 0.0
         for name, seconds in phases.items():
             if name == "total in this process":
                 continue
-            inside = [rss for t, rss in self.samples if start <= t < start + seconds + self.every]
-            out.append((name, seconds, max(inside, default=0)))
+            inside = [s for s in self.samples if start <= s[0] < start + seconds + self.every]
+            out.append((name, seconds, max((s[1] for s in inside), default=0), max((s[3] for s in inside), default=0)))
             start += seconds
         return out
 
@@ -146,18 +180,21 @@ def main() -> None:
             phases = json.loads(line.removeprefix("phase seconds: "))
     _, wait_status, usage = os.wait4(process.pid, 0)
     status = os.waitstatus_to_exitcode(wait_status)
-    peak = usage.ru_maxrss * 1024  # KiB on Linux: the largest process of the add's tree (the add itself)
+    largest = usage.ru_maxrss * 1024  # KiB on Linux: the largest single process of the add's tree
     wall = time.perf_counter() - started
     sampler.done.set()
     sampler.join()
     print(f"\nadd: exit {status}, {wall:.1f} s wall")
-    print("phase                          seconds   peak RSS (sampled)")
-    for name, seconds, peak in sampler.peak_per_phase(phases):
-        print(f"  {name:28s} {seconds:8.1f}   {peak / 2**30:5.2f} GiB")
-    print(f"peak RSS: {peak / 2**30:.2f} GiB ({peak / 1e9:.2f} GB; sampled highest at {sampler.peak_at():.0f} s; "
-          "goal: within 2 GB)")
-    sys.exit(0 if status == 0 and peak <= GOAL_BYTES else 1)
-
+    print("phase                          seconds   own RSS   tree PSS (sampled peaks)")
+    for name, seconds, own, tree in sampler.peak_per_phase(phases):
+        print(f"  {name:28s} {seconds:8.1f}   {own / 2**30:5.2f} GiB   {tree / 2**30:5.2f} GiB")
+    (own_at, own), (rss_at, tree_rss), (pss_at, tree_pss) = (sampler.peak(c) for c in (1, 2, 3))
+    print(f"peak, the add's process alone: {own / 2**30:.2f} GiB sampled at {own_at:.0f} s "
+          f"(wait4, the largest process of its tree: {largest / 2**30:.2f} GiB)")
+    print(f"peak, the add's whole tree: PSS {tree_pss / 2**30:.2f} GiB ({tree_pss / 1e9:.2f} GB) at {pss_at:.0f} s; "
+          f"RSS summed {tree_rss / 2**30:.2f} GiB at {rss_at:.0f} s (counts shared pages once per process)")
+    print("goal: the tree's PSS within 2 GB")
+    sys.exit(0 if status == 0 and tree_pss <= GOAL_BYTES else 1)
 
 if __name__ == "__main__":
     main()

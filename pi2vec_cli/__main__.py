@@ -1,3 +1,3 @@
-from pi2vec_cli.app import app
+from pi2vec_cli.app import main
 
-app()
+main()

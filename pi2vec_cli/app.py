@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -233,11 +234,16 @@ def add(
     timings: bool = TimingsOption,
 ):
     """Register checkpoints (and the returns measured for them), run only their branches, and re-rank."""
-    from storage.catalog import Catalog
-
     checkpoints = list(checkpoints or [])
     if not checkpoints and returns is None:
         raise typer.BadParameter("give checkpoint files, or --returns returns.csv", param_hint="CHECKPOINTS")
+    if checkpoints:  # their branches train: the workers' imports (≈ 4 s) run on the other core beside ours
+        from tasks.training_processes import start_training_processes, use_training_processes
+
+        use_training_processes()
+        start_training_processes(wait=False)
+    from storage.catalog import Catalog
+
     config_path, store = checked_config(config), checked_store(store)
     declared = {}
     if returns is not None:
@@ -624,7 +630,7 @@ def serve(
 def watch(
     directory: Path = typer.Argument(..., help="directory where new checkpoints (*.pt, *.pt2) land"),
     store: Path = StoreOption,
-    interval: float = typer.Option(0.5, min=0.1, help="seconds between scans (a file counts once two scans agree)"),
+    interval: float = typer.Option(0.25, min=0.1, help="seconds between scans (a file counts once two scans agree)"),
     duration: float = typer.Option(None, help="stop after N seconds (default: run until Ctrl-C)"),
     max_events: int = typer.Option(None, min=1, help="stop after emitting N events"),
 ):
@@ -657,5 +663,14 @@ def watch(
     typer.echo(f"emitted {count} event(s)")
 
 
+def main() -> None:
+    """The `pi2vec` command. At exit the interpreter's last collection walks every object a run made
+    (torch, Prefect, the catalog's rows): ≈ 1 s; frozen, the process ends without it."""
+    try:
+        app()
+    finally:
+        gc.freeze()
+
+
 if __name__ == "__main__":
-    app()
+    main()

@@ -24,6 +24,7 @@ from pi2vec_core.study import (
     ESTIMATE_ORDERS,
     FQE,
     FQE_FIT,
+    FoldMap,
     PsiLabel,
     StudyConfig,
     answer_pool,
@@ -140,19 +141,21 @@ class SettingAnswer:
 
 
 def answer_setting(snapshot: SettingSnapshot, study: StudyConfig, selection: SelectionConfig = SelectionConfig(),
-                   memo: MutableMapping[str, CVResult] | None = None) -> SettingAnswer:
+                   memo: MutableMapping[str, CVResult] | None = None, map_folds: FoldMap = map) -> SettingAnswer:
     """Cross-validate every row, rank the unmeasured policies and check the intervals.
 
     ``memo``: rows of earlier studies by their inputs (``run_study``), so an unmeasured policy's
-    arrival does not cross-validate the unchanged rows again. Raises ValueError when the measured
-    policies cannot be split into ``study.folds`` folds."""
+    arrival does not cross-validate the unchanged rows again. ``map_folds``: how the GP answer's
+    folds run (``run_study``). Raises ValueError when the measured policies cannot be split into
+    ``study.folds`` folds."""
     measured = snapshot.measured
     check_enough_measured(int(measured.sum()), study.folds)
     evidence = snapshot.evidence()
     fitted = snapshot.rows(measured)
     unfitted = {name: estimate[measured] for name, estimate in snapshot.estimates.items()}
     best_phi = snapshot.psi_rows if len(snapshot.psi_rows) > 1 else ()
-    results = run_study(snapshot.values, fitted, best_phi, unfitted, study, snapshot.candidates, evidence, memo)
+    results = run_study(snapshot.values, fitted, best_phi, unfitted, study, snapshot.candidates, evidence, memo,
+                        map_folds)
     chosen, ranked = rank_setting(snapshot, study, selection)
     checked = None
     if measured.sum() >= max(study.folds, 3):  # intervals are checked on held-out folds of ≥ 1 policy

@@ -8,8 +8,9 @@ estimates (FQE, fully-offline ⟨Ψ, w⟩). All share the same folds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
-from collections.abc import Mapping, MutableMapping
+from collections.abc import Callable, Iterable, Mapping, MutableMapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,8 @@ PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
 TUNED_ALPHAS = (0.1, 1.0, 10.0, 100.0)
+# map(fn, splits) -> fn(split) for each, in order: the builtin, or one that spreads the folds over processes
+FoldMap = Callable[[Callable, Iterable], Iterable]
 
 
 @dataclass(frozen=True, order=True)
@@ -180,6 +183,7 @@ def run_study(
     answer_candidates: tuple[str, ...] = (),
     evidence: Evidence | None = None,
     memo: MutableMapping[str, CVResult] | None = None,
+    map_folds: FoldMap = map,
 ) -> dict[str, CVResult]:
     """Cross-validate every representation on the measured policies.
 
@@ -197,6 +201,7 @@ def run_study(
         are unchanged is taken from it, and every row computed here is added to it. Adding an
         unmeasured policy leaves Actions, each Ψ, the baselines and BEST-φ unchanged; the ⊕ rows
         and the answer (standardised over every policy) are recomputed.
+      map_folds: how the GP answer's folds run (``gp_answer_cross_validate``); default in this thread.
 
     Returns:
       name -> CVResult, in table order.
@@ -231,7 +236,7 @@ def run_study(
     if answer != BEST_PHI and answer_candidates:
         pool = {n: fitted[n] for n in answer_candidates}
         if config.predictor == "gp":
-            results[answer] = row("gp-answer", pool, lambda: gp_answer_cross_validate(pool, evidence, config))
+            results[answer] = row("gp-answer", pool, lambda: gp_answer_cross_validate(pool, evidence, config, map_folds))
         elif len(pool) > 1:
             results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
                 pool, values, config.folds, config.repeats, config.seed, regression,
@@ -273,32 +278,40 @@ def tuned_cross_validate(representation: np.ndarray, values: np.ndarray, config:
                                    RegressionConfig(alpha=1.0), criterion="nmae")
 
 
-def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig) -> CVResult:
-    """The answer with the GP predictor, on the study's folds: per outer fold the representation is
-    chosen as the ranking chooses it (``ranking_representation`` on the training policies), then the
-    GP fitted on them predicts the held-out ones (one optimiser start: as the calibration check), or
-    the ridge does where the GP's noise explains most of the returns (as ``rank_with_intervals``); an
-    estimate's order (ESTIMATE_ORDERS) is predicted by its monotone line, never by the GP."""
+def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig,
+                             map_folds: FoldMap = map) -> CVResult:
+    """The answer with the GP predictor, on the study's folds (``gp_answer_fold``); ``map_folds(fn, splits)``
+    runs the folds, e.g. in worker processes (they are independent: the same result in any order)."""
     values = np.asarray(evidence.means, dtype=float)
     splits = cv_splits(len(values), config.folds, config.repeats, config.seed)
-    chosen: list[str] = []
+    outcomes = list(map_folds(functools.partial(gp_answer_fold, pool, evidence, config), splits))
+    predictions = iter([prediction for _, prediction in outcomes])
+    result = collect_folds(values, splits, config.folds, lambda train, test: next(predictions))
+    return dataclasses.replace(result, chosen=tuple(name for name, _ in outcomes))
 
-    def predict_fold(train, test):
-        name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
-        chosen.append(name)
-        if name in ESTIMATE_ORDERS:  # from one training policy too: then its return
-            return fit_regressor(pool[name][train], values[train], MONOTONE_LINE).predict(pool[name][test])
-        counts = np.array(evidence.counts)
-        counts[test] = 0
-        fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
-                           GPConfig(restarts=0, seed=config.seed))
-        measured = np.flatnonzero(counts > 0)  # the posterior's leave-one-out order
-        # a ridge needs 2 training policies: below that the GP's mean is the only prediction there is
-        if len(measured) >= 2 and not gp_mean_ranks(fitted, pool[name][measured], values[measured], config.alpha):
-            return predict_returns(pool[name][train], values[train], pool[name][test], RegressionConfig(alpha=config.alpha))
-        return fitted.mean[test]
 
-    return dataclasses.replace(collect_folds(values, splits, config.folds, predict_fold), chosen=tuple(chosen))
+def gp_answer_fold(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig,
+                   split: tuple[np.ndarray, np.ndarray]) -> tuple[str, np.ndarray]:
+    """(representation, held-out prediction) of one fold: the representation is chosen as the ranking
+    chooses it (``ranking_representation`` on the training policies), then the GP fitted on them
+    predicts the held-out ones (one optimiser start: as the calibration check), or the ridge does
+    where the GP's noise explains most of the returns (as ``rank_with_intervals``); an estimate's
+    order (ESTIMATE_ORDERS) is predicted by its monotone line, never by the GP."""
+    train, test = split
+    values = np.asarray(evidence.means, dtype=float)
+    name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
+    if name in ESTIMATE_ORDERS:  # from one training policy too: then its return
+        return name, fit_regressor(pool[name][train], values[train], MONOTONE_LINE).predict(pool[name][test])
+    counts = np.array(evidence.counts)
+    counts[test] = 0
+    fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
+                       GPConfig(restarts=0, seed=config.seed))
+    measured = np.flatnonzero(counts > 0)  # the posterior's leave-one-out order
+    # a ridge needs 2 training policies: below that the GP's mean is the only prediction there is
+    if len(measured) >= 2 and not gp_mean_ranks(fitted, pool[name][measured], values[measured], config.alpha):
+        return name, predict_returns(pool[name][train], values[train], pool[name][test],
+                                     RegressionConfig(alpha=config.alpha))
+    return name, fitted.mean[test]
 
 
 def gp_mean_ranks(post: Posterior, features: np.ndarray, values: np.ndarray, alpha: float) -> bool:

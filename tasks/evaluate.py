@@ -24,6 +24,7 @@ from storage.study_rows import StoredStudyRows
 from tasks.code_digest import code_digest
 from tasks.common import artifact_key
 from tasks.records import DatasetRef, FeaturesRef
+from tasks.training_processes import map_in_workers
 from tasks.ranking import (
     current_recommendation,
     load_state,
@@ -61,7 +62,8 @@ def evaluate(
     if evaluation.get("offline", True) and labels:
         snapshot = with_estimates(snapshot, offline_estimates(store, dataset, features, labels, snapshot, gamma))
     # Rows whose inputs did not change (an unmeasured policy added) are read back, not cross-validated again.
-    answer = answer_setting(snapshot, config, selection_config, StoredStudyRows(store, code_digest(run_study)))
+    answer = answer_setting(snapshot, config, selection_config, StoredStudyRows(store, code_digest(run_study)),
+                            map_folds=map_in_workers)  # the training workers are idle by now
 
     measured = [p for p in policies if p["measured_return"] is not None]
     unmeasured = [p for p in policies if p["measured_return"] is None]

@@ -8,6 +8,8 @@ landing. A worker runs the very function the thread would, with one torch thread
 same bit for bit. Workers ignore Ctrl-C (the parent stops them) and exit when this process does
 (even by kill -9). A worker that dies (an OOM kill) breaks the whole pool: each training on it is
 retried once, alone in a pool of one, so a second death fails only the training that caused it.
+Between trainings the same workers take other short, independent jobs (``map_in_workers``: the GP
+answer's cross-validation folds).
 """
 
 from __future__ import annotations
@@ -21,9 +23,13 @@ import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
 
+import threadpoolctl
+
 from pi2vec_core.stopping import StopRequested, raise_if_stop_requested
 
-PRELOAD = ["pi2vec_core.representation", "torch._dynamo"]  # torch.optim imports _dynamo on first use (≈ 2 s)
+# pi2vec_core.study: the GP answer's folds (map_in_workers); torch.optim imports _dynamo on first use (≈ 2 s);
+# forkserver_ready goes last: it freezes what the others made.
+PRELOAD = ["pi2vec_core.representation", "pi2vec_core.study", "torch._dynamo", "tasks.forkserver_ready"]
 _LOCK = threading.Lock()
 _state = {"workers": 0, "pool": None}
 
@@ -55,16 +61,16 @@ def use_training_processes(workers: int | None = None) -> None:
 
 
 def start_training_processes(wait: bool = True) -> None:
-    """Start the workers now, so that the first training finds them ready (``wait=False``: in the
-    background; starting takes a few seconds, most of it the forkserver's imports)."""
+    """Start the workers and return once they are ready, so that the first training finds them so
+    (``wait=False``: in the background; starting takes a few seconds, most of it the forkserver's imports)."""
     if not wait:
         threading.Thread(target=start_training_processes, name="start-training-processes", daemon=True).start()
         return
     pool = _pool()
     try:
         # Jobs that outlast a worker's start: a job that had already ended would let the next reuse its worker.
-        for _ in range(_state["workers"] if pool is not None else 0):
-            pool.submit(time.sleep, 0.2)
+        warming = [pool.submit(time.sleep, 0.2) for _ in range(_state["workers"] if pool is not None else 0)]
+        concurrent.futures.wait(warming)  # until every worker has forked from the forkserver and run one
     except (RuntimeError, BrokenProcessPool):  # discarded meanwhile (a stop, another count): nothing to warm
         pass
 
@@ -94,6 +100,27 @@ def run_training(fn, *args, **kwargs):
         _discard(alone)
 
 
+def map_in_workers(fn, items) -> list:
+    """``[fn(item) for item in items]``, the items spread over the workers: short independent jobs
+    (the GP answer's folds, while the workers have no training). In this thread when no workers are
+    in use, and again here if the pool dies under them (they are cheap)."""
+    items = list(items)
+    raise_if_stop_requested()
+    pool = _pool()
+    if pool is None or len(items) < 2:
+        return [fn(item) for item in items]
+    try:
+        futures = [pool.submit(fn, item) for item in items]
+    except (RuntimeError, BrokenProcessPool):  # shut down by another thread meanwhile
+        return [fn(item) for item in items]
+    try:
+        return [_wait(pool, future) for future in futures]
+    except _LostPool:
+        raise_if_stop_requested()
+        _discard(pool)
+        return [fn(item) for item in items]
+
+
 def training_process_ids() -> list[int]:
     """The live workers' process ids (none before the first training or ``start_training_processes``)."""
     processes = list((getattr(_state["pool"], "_processes", None) or {}).items())
@@ -109,6 +136,10 @@ def _result(pool, fn, args, kwargs):
         future = pool.submit(fn, *args, **kwargs)  # a ψ model's tensors come back through /dev/shm (< 1 MB)
     except (RuntimeError, BrokenProcessPool):  # shut down by another thread meanwhile
         raise _LostPool from None
+    return _wait(pool, future)
+
+
+def _wait(pool, future):
     try:
         while True:
             try:
@@ -151,6 +182,9 @@ def _discard(pool) -> None:
 
 def _worker_started(parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the whole group: the parent decides
+    # One BLAS thread per worker, as torch has: two workers' OpenBLAS pools on 2 cores made the GP folds
+    # slower than in one thread (1.4-1.8 s against 0.9; 0.5 s with one BLAS thread each).
+    threadpoolctl.threadpool_limits(1)
     threading.Thread(target=_exit_with, args=(parent,), name="exit-with-parent", daemon=True).start()
 
 

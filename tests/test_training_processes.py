@@ -1,4 +1,5 @@
-"""ψ training in worker processes: the same Ψ as in a thread, stopped within a step, no orphan left."""
+"""ψ training (and the GP answer's folds) in worker processes: the same result as in a thread, stopped within a
+step, no orphan left."""
 
 from __future__ import annotations
 
@@ -13,10 +14,13 @@ import numpy as np
 import pytest
 
 from pi2vec_core.stopping import StopRequested, request_stop, stop_on_interrupt
+from pi2vec_core.study import StudyConfig, gp_answer_cross_validate
 from pi2vec_core.successor import SFConfig, Transitions, train_successor_features
+from pi2vec_core.uncertainty import Evidence
 from tasks import training_processes
 from tasks.training_processes import (
     configured_workers,
+    map_in_workers,
     run_training,
     start_training_processes,
     training_process_ids,
@@ -70,6 +74,21 @@ def test_without_workers_the_training_runs_in_the_calling_thread():
     transitions, actions, config = small_problem(steps=50)
     assert run_training(train_successor_features, transitions, actions, config).steps == 50
     assert training_process_ids() == []
+
+
+def test_the_gp_answers_folds_in_workers_give_the_same_row_as_in_this_thread(two_workers):
+    rng = np.random.default_rng(5)
+    actions, psi = rng.normal(size=(12, 4)), rng.normal(size=(12, 6))
+    values = 3.0 * actions[:, 0] + psi[:, 1] + rng.normal(size=12)
+    pool = {"π2vec a ⊕ Actions": np.hstack([psi, actions]), "π2vec a": psi}
+    config = StudyConfig(folds=3, repeats=4, answer="best-joined", predictor="gp")
+    evidence = Evidence(np.full(12, 2), values, 1.0)
+    here = gp_answer_cross_validate(pool, evidence, config)
+    there = gp_answer_cross_validate(pool, evidence, config, map_folds=map_in_workers)
+    assert len(training_process_ids()) == 2, "the folds did not start the workers"
+    assert there.chosen == here.chosen and len(there.chosen) == 12
+    np.testing.assert_array_equal(there.predictions, here.predictions)
+    assert {m: vars(s) for m, s in there.summary.items()} == {m: vars(s) for m, s in here.summary.items()}
 
 
 def test_a_stop_request_ends_a_training_in_a_worker_and_kills_the_workers(two_workers):

@@ -1,0 +1,14 @@
+"""Imported last by the training workers' forkserver (``training_processes.PRELOAD``).
+
+It freezes the objects the forkserver's imports made, so that the workers forked from it do not
+walk them again (nor copy their pages), and it ends the forkserver without the interpreter's
+teardown once the run is gone: with torch loaded that took about 1 s, and a caller reading the
+run's output waited for it, the forkserver holding the same stdout. Its workers never run atexit
+handlers (multiprocessing ends them with os._exit)."""
+
+import atexit
+import gc
+import os
+
+gc.freeze()
+atexit.register(os._exit, 0)
