@@ -98,6 +98,7 @@ def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[d
         wait_for(lambda: watch_log.first("watching"), 120, "the watcher", interval=0.2)
         wait_for(lambda: any(serve_log.first(line) for line in READY), 180, "the served deployments")
         for i in range(args.landings):
+            time.sleep(args.settle)  # a quiet server, as when a checkpoint lands minutes after the last run
             name = f"landed-{mode}-{i}"
             partial = save_random_policy(landing / f"{name}.pt.part", seed=seed + i)
             known = {r.id for r in triggered_runs(url)}
@@ -131,6 +132,9 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", default=["resident", "process-per-run"],
                         choices=["resident", "process-per-run"], help="`pi2vec serve` modes, run one after the other")
     parser.add_argument("--watch-interval", type=float, default=None, help="`pi2vec watch --interval` (default: its own)")
+    parser.add_argument("--settle", type=float, default=0.0,
+                        help="seconds to wait before each landing (after the evaluator is up, after the last run): "
+                             "the server's event backlog of the run before drains (default 0: back to back)")
     parser.add_argument("--serve-log", type=Path, default=None, help="append `pi2vec serve`'s output to this file")
     parser.add_argument("--from-store", type=Path, default=None,
                         help="a copy of this store (one that ran --config) instead of a cold run first; "
@@ -158,7 +162,8 @@ def main() -> None:
                     columns[f"{mode}, landing {i}"] = row
         finally:
             stop(server)
-    print(f"\nconfig: {args.config}; {args.landings} landing(s) per mode, one after another\n")
+    print(f"\nconfig: {args.config}; {args.landings} landing(s) per mode, one after another, "
+          f"{args.settle:g} s apart after each run's end\n")
     print("| phase | " + " | ".join(columns) + " |\n|---|" + "---|" * len(columns))
     for phase in next(iter(columns.values())):
         print(f"| {phase} | " + " | ".join(f"{row[phase]:.1f}" for row in columns.values()) + " |")

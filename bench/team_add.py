@@ -100,6 +100,21 @@ def process_tree(root: int) -> list[int]:
     return tree
 
 
+def process_name(pid: int) -> str:
+    """What a process of the add's tree is, from its command line (the add, a worker, the server...)."""
+    try:
+        words = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return "?"
+    line = " ".join(words)
+    for marker, name in (("forkserver", "training forkserver or worker"), ("resource_tracker", "resource tracker"),
+                         ("prefect server", "temporary Prefect server"), ("uvicorn", "temporary Prefect server"),
+                         (" add ", "the add")):
+        if marker in line:
+            return name
+    return line[:60]
+
+
 class MemorySampler(threading.Thread):
     """The add's memory over time: its own RSS, and its whole tree's (the add, the training workers and
     their forkserver, a temporary Prefect server) as the sum of RSS and of PSS."""
@@ -108,13 +123,17 @@ class MemorySampler(threading.Thread):
         super().__init__(daemon=True)
         self.pid, self.every, self.started = pid, every, time.perf_counter()
         self.samples: list[tuple[float, int, int, int]] = []  # (t, own RSS, tree RSS, tree PSS)
+        self.largest_tree: dict[str, int] = {}  # process -> PSS at the tree's highest PSS sample
         self.done = threading.Event()
 
     def run(self) -> None:
         while not self.done.is_set():
             tree = process_tree(self.pid)
+            pss = {f"{pid} {process_name(pid)}": pss_bytes(pid) for pid in tree}
             self.samples.append((time.perf_counter() - self.started, status_bytes(self.pid, "VmRSS"),
-                                 sum(status_bytes(p, "VmRSS") for p in tree), sum(pss_bytes(p) for p in tree)))
+                                 sum(status_bytes(p, "VmRSS") for p in tree), sum(pss.values())))
+            if sum(pss.values()) >= sum(self.largest_tree.values()):
+                self.largest_tree = pss
             self.done.wait(self.every)
 
     def peak(self, column: int) -> tuple[float, int]:
@@ -193,6 +212,8 @@ def main() -> None:
           f"(wait4, the largest process of its tree: {largest / 2**30:.2f} GiB)")
     print(f"peak, the add's whole tree: PSS {tree_pss / 2**30:.2f} GiB ({tree_pss / 1e9:.2f} GB) at {pss_at:.0f} s; "
           f"RSS summed {tree_rss / 2**30:.2f} GiB at {rss_at:.0f} s (counts shared pages once per process)")
+    for name, value in sorted(sampler.largest_tree.items(), key=lambda item: -item[1]):
+        print(f"  at that moment: {value / 2**30:5.2f} GiB PSS  {name}")
     print("goal: the tree's PSS within 2 GB")
     sys.exit(0 if status == 0 and tree_pss <= GOAL_BYTES else 1)
 
