@@ -110,10 +110,7 @@ def map_in_workers(fn, items) -> list:
     if pool is None or len(items) < 2:
         return [fn(item) for item in items]
     try:
-        futures = [pool.submit(fn, item) for item in items]
-    except (RuntimeError, BrokenProcessPool):  # shut down by another thread meanwhile
-        return [fn(item) for item in items]
-    try:
+        futures = [_submit(pool, fn, item) for item in items]
         return [_wait(pool, future) for future in futures]
     except _LostPool:
         raise_if_stop_requested()
@@ -132,11 +129,14 @@ class _LostPool(Exception):
 
 
 def _result(pool, fn, args, kwargs):
+    return _wait(pool, _submit(pool, fn, *args, **kwargs))  # a ψ model's tensors come back through /dev/shm (< 1 MB)
+
+
+def _submit(pool, fn, *args, **kwargs):
     try:
-        future = pool.submit(fn, *args, **kwargs)  # a ψ model's tensors come back through /dev/shm (< 1 MB)
+        return pool.submit(fn, *args, **kwargs)
     except (RuntimeError, BrokenProcessPool):  # shut down by another thread meanwhile
         raise _LostPool from None
-    return _wait(pool, future)
 
 
 def _wait(pool, future):
