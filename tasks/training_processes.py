@@ -182,8 +182,8 @@ def _discard(pool) -> None:
 
 def _worker_started(parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the whole group: the parent decides
-    # One BLAS thread per worker, as torch has: two workers' OpenBLAS pools on 2 cores made the GP folds
-    # slower than in one thread (1.4-1.8 s against 0.9; 0.5 s with one BLAS thread each).
+    # One BLAS thread per worker, as torch has: with an OpenBLAS pool per core in each worker the GP
+    # folds ran slower in two workers than in one thread (bench/gp_folds.py for the figure with one).
     threadpoolctl.threadpool_limits(1)
     threading.Thread(target=_exit_with, args=(parent,), name="exit-with-parent", daemon=True).start()
 
