@@ -9,6 +9,7 @@ team with `pi2vec server` running does (conftest.prefect_server).
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -104,8 +105,26 @@ def slow_config(tmp_path: Path, **replacements: str) -> Path:
     return path
 
 
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
+    """One tiny `pi2vec run` in a fresh process, into a store whose parent folders do not exist yet and
+    whose path has a space: (store, exit code, log). Tests that need a finished store copy it first."""
+    workdir = tmp_path_factory.mktemp("finished-run")
+    store = workdir / "new" / "nested store"
+    code, log = run(store, workdir=workdir, server=prefect_server)
+    return store, code, log
+
+
+def copy_of(finished_run, tmp_path: Path) -> Path:
+    store, code, log = finished_run
+    assert code == 0, log[-3000:]
+    copy = tmp_path / "store"
+    shutil.copytree(store, copy)
+    return copy
+
+
 def test_kill_during_training_loses_and_duplicates_nothing(tmp_path, prefect_server):
-    config = slow_config(tmp_path, **{"max_steps = 40": "max_steps = 1500", "hidden_sizes = [16]": "hidden_sizes = [64, 64]"})
+    config = slow_config(tmp_path, **{"max_steps = 40": "max_steps = 600", "hidden_sizes = [16]": "hidden_sizes = [64, 64]"})
     store = tmp_path / "store"
     process = start(store, config)
     kill_when(process, lambda: len(list((store / "sf").glob("*/*.pt"))) >= 3 if (store / "sf").is_dir() else False)
@@ -146,16 +165,17 @@ def test_two_concurrent_runs_on_one_store(tmp_path, prefect_server):
     assert "waiting for another pi2vec run" in (tmp_path / "a.log").read_text() + (tmp_path / "b.log").read_text()
 
 
-def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path, prefect_server):
-    for name in ("one", "two"):
-        code, log = run(tmp_path / name, server=prefect_server)
-        assert code == 0, log[-3000:]
+def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path, prefect_server, finished_run):
+    first, code, log = finished_run
+    assert code == 0, log[-3000:]
+    code, log = run(tmp_path / "two", server=prefect_server)  # another process, store and path
+    assert code == 0, log[-3000:]
 
     def vectors(store):  # keyed by name: torch.jit.save stamps each file with a fresh serialization id
         return {tuple(r[:3]): r[3] for r in Catalog(store).query(
             "select p.name, s.encoder, s.variant, s.vector from psi s join policies p using (policy_id) order by all")}
 
-    one, two = vectors(tmp_path / "one"), vectors(tmp_path / "two")
+    one, two = vectors(first), vectors(tmp_path / "two")
     assert len(one) == BRANCHES and one == two
 
 
@@ -208,11 +228,10 @@ def test_missing_encoder_weights_fail_that_encoder_only(tmp_path, prefect_server
     assert "clip" in report and "does not exist" in report
 
 
-def test_dataset_changed_on_disk_is_detected_and_costs_nothing_else(tmp_path, prefect_server):
-    store = tmp_path / "store"
-    code, log = run(store, server=prefect_server)
-    assert code == 0, log[-3000:]
+def test_dataset_changed_on_disk_is_detected_and_costs_nothing_else(tmp_path, prefect_server, finished_run):
+    store = copy_of(finished_run, tmp_path)
     before = psi_rows(store)
+    assert before == (BRANCHES, BRANCHES)
     steps = next((store / "datasets").glob("*/steps.parquet"))
     data = bytearray(steps.read_bytes())
     data[len(data) // 2] ^= 0x01
@@ -223,9 +242,10 @@ def test_dataset_changed_on_disk_is_detected_and_costs_nothing_else(tmp_path, pr
     assert psi_rows(store) == before
 
 
-def test_store_paths_read_only_missing_and_with_spaces(tmp_path, prefect_server):
-    code, log = run(tmp_path / "new" / "nested store", workdir=tmp_path, server=prefect_server)  # missing parents: created
+def test_store_paths_read_only_missing_and_with_spaces(tmp_path, prefect_server, finished_run):
+    store, code, log = finished_run  # its parents were missing and its name has a space
     assert code == 0, log[-3000:]
+    assert psi_rows(store) == (BRANCHES, BRANCHES)
     readonly = tmp_path / "readonly"
     readonly.mkdir()
     mounted = subprocess.run(["mount", "--bind", "-o", "ro", str(readonly), str(readonly)], capture_output=True)
