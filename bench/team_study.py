@@ -1,6 +1,6 @@
 """Camera settings with a team's data and a zoo of several families: ψ variants × answer rules (issue 22 item 5).
 
-    .venv/bin/python bench/team_study.py [--split 2026-12-22|corner2] [--settings assembly-v3@corner ...] [--arms mlp lstd]
+    .venv/bin/python bench/team_study.py [--split 2026-12-22|corner2|corner3] [--settings assembly-v3@corner ...] [--arms mlp lstd]
                                          [--answers best-joined best-with-estimates] [--store bench-store/team-study]
                                          [--episodes 30] [--horizon 500] [--table]
 
@@ -20,7 +20,8 @@ Every part resumes from the store. Each arm's evaluation is kept as
 <store>/team-study/<task>-<camera>-<arm>-<answer>.json; --table prints the tables of what has run:
 per setting, then the means over the decide and the report settings of --split (docs/RESULTS.md:
 "2026-12-22", the first split, written before any figure of this script; "corner2", the split of
-the best-with-estimates rule, written before any figure of its settings), and the split's decision.
+the best-with-estimates rule, written before any figure of its settings; "corner3", both rules
+held to the baselines' test), and the split's decision.
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ SPLITS = {
     "corner2": {"decide": ("assembly-v3@corner2", "button-press-v3@corner2"),
                 "report": ("door-open-v3@corner2", "bin-picking-v3@corner2"),
                 "challenger": "best-with-estimates", "psi": "mlp"},
+    # both rules held to the baselines' test: the challenger wins on a higher criterion and no more failures
+    "corner3": {"decide": ("assembly-v3@corner3", "button-press-v3@corner3"), "report": ("door-open-v3@corner3",),
+                "challenger": "best-with-estimates", "psi": "mlp", "symmetric": True},
 }
 BASELINES = (ACTIONS, ACTION_MSE, FQE)
 ANSWER_PREFIX = "π2vec answer"
@@ -265,11 +269,18 @@ def print_decision(tables: dict, split: dict) -> None:
     if joined is None or challenging is None:
         print(f"\ndecision, answer: best-joined and {challenger} [{arm}] must both have run")
         return
-    failures = {s: below_baselines(rows, f"answer {challenger} [{arm}]", arm) for s, rows in present.items()}
-    failures = {s: f for s, f in failures.items() if f}
-    chosen = challenger if challenging > joined and not failures else "best-joined"
+    def failures_of(rule: str) -> dict[str, list[str]]:
+        failures = {s: below_baselines(rows, f"answer {rule} [{arm}]", arm) for s, rows in present.items()}
+        return {s: f for s, f in failures.items() if f}
+
+    failures, joined_failures = failures_of(challenger), failures_of("best-joined")
+    if split.get("symmetric"):
+        chosen = challenger if challenging > joined and len(failures) <= len(joined_failures) else "best-joined"
+    else:
+        chosen = challenger if challenging > joined and not failures else "best-joined"
     print(f"decision, answer [{arm}]: best-joined {joined:.3f}, {challenger} {challenging:.3f}; "
-          f"{challenger} below a baseline beyond its interval on: {failures or 'none'}: {chosen}")
+          f"below a baseline beyond its interval: {challenger} on {failures or 'none'}, best-joined on "
+          f"{joined_failures or 'none'} ({'symmetric' if split.get('symmetric') else 'challenger only'}): {chosen}")
     for setting, rows in present.items():
         print(f"  {setting}: the chosen answer below a baseline: "
               f"{below_baselines(rows, f'answer {chosen} [{arm}]', arm) or 'no'}")
