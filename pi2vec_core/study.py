@@ -59,9 +59,9 @@ ANSWERS = {
 # mean of the GP that already gives the intervals (nonlinear, on standardised features).
 PREDICTORS = ("ridge", "gp")
 # The one set of defaults (the pipeline's [evaluation] config takes these too): the product's answer,
-# chosen on the camera-policy study's assembly and button-press settings (docs/RESULTS.md). The
-# paper's BEST-φ is PAPER_ANSWER.
-DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-joined", "gp"
+# chosen on the team camera study's corner3 decide settings by the rule written before them
+# (docs/RESULTS.md). The paper's BEST-φ is PAPER_ANSWER.
+DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-with-estimates", "gp"
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.

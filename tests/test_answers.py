@@ -162,7 +162,7 @@ def test_the_gp_answer_falls_back_to_the_ridge_where_its_noise_explains_most_of_
 
 def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
     assert EvaluationConfig().study == StudyConfig()
-    assert (StudyConfig().answer, StudyConfig().predictor) == ("best-joined", "gp")  # docs/RESULTS.md's decision
+    assert (StudyConfig().answer, StudyConfig().predictor) == ("best-with-estimates", "gp")  # docs/RESULTS.md's decision
 
 
 def test_a_psi_label_is_a_record_with_its_table_rows():
@@ -275,7 +275,7 @@ def test_best_with_estimates_ranks_by_action_mse_order_where_it_wins_and_never_b
     # best-joined on the same data has only the noise Ψ ⊕ Actions to rank with: it does worse
     joined = answer_setting(snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
                                         {PsiLabel("random", "phi"): psi}, "best-joined", action_error=error),
-                            StudyConfig(folds=3, repeats=3))
+                            StudyConfig(folds=3, repeats=3, answer="best-joined"))
     assert joined.results[answer_row("best-joined", "gp")].summary["spearman"].mean < no_fit.summary["spearman"].mean
 
 
