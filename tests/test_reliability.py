@@ -115,11 +115,15 @@ def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
     return store, code, log
 
 
-def copy_of(finished_run, tmp_path: Path) -> Path:
+def finished_store(finished_run) -> Path:
     store, code, log = finished_run
     assert code == 0, log[-3000:]
+    return store
+
+
+def copy_of(finished_run, tmp_path: Path) -> Path:
     copy = tmp_path / "store"
-    shutil.copytree(store, copy)
+    shutil.copytree(finished_store(finished_run), copy)
     return copy
 
 
@@ -166,8 +170,7 @@ def test_two_concurrent_runs_on_one_store(tmp_path, prefect_server):
 
 
 def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path, prefect_server, finished_run):
-    first, code, log = finished_run
-    assert code == 0, log[-3000:]
+    first = finished_store(finished_run)
     code, log = run(tmp_path / "two", server=prefect_server)  # another process, store and path
     assert code == 0, log[-3000:]
 
@@ -243,8 +246,7 @@ def test_dataset_changed_on_disk_is_detected_and_costs_nothing_else(tmp_path, pr
 
 
 def test_store_paths_read_only_missing_and_with_spaces(tmp_path, prefect_server, finished_run):
-    store, code, log = finished_run  # its parents were missing and its name has a space
-    assert code == 0, log[-3000:]
+    store = finished_store(finished_run)  # its parents were missing and its name has a space
     assert psi_rows(store) == (BRANCHES, BRANCHES)
     readonly = tmp_path / "readonly"
     readonly.mkdir()
