@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import threading
 import time
@@ -23,12 +24,15 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from team_add import status_bytes  # noqa: E402
+
+# what `pi2vec add` imports before its policies stage, heaviest first; each one's RSS is printed
+ADD_IMPORTS = ("torch", "torchvision", "sklearn", "scipy.stats", "prefect", "duckdb", "flows.pipeline",
+               "pi2vec_cli.app")
+
 
 def rss_mib() -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) // 1024
-    return 0
+    return status_bytes(os.getpid(), "VmRSS") // 2**20
 
 
 class PeakSampler:
@@ -76,9 +80,13 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     args = parser.parse_args()
     sampler = PeakSampler()
-    for module in ("flows.pipeline", "pi2vec_cli.app"):  # what an add imports before its policies stage
+    grown = []
+    for module in ADD_IMPORTS:
+        before = rss_mib()
         importlib.import_module(module)
+        grown.append(f"{module} {rss_mib() - before}")
     imported = rss_mib()
+    print("RSS each import adds (MiB, in this order): " + ", ".join(grown), flush=True)
     datasets = sorted((args.work / "store" / "datasets").glob("imported-*"))
     checkpoints = sorted((args.work / "checkpoints").glob("*.pt2"))
     if not datasets or not checkpoints:
