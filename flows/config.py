@@ -8,7 +8,7 @@
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
-    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, fqe, offline,
+    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, inner_repeats, fqe, offline,
                   demonstrations
     [selection]   budget, rule, beta, prior, level, neighbours, calibrate (intervals and `pi2vec next`)
 """
@@ -107,6 +107,7 @@ class EvaluationConfig:
     alpha: float = StudyConfig.alpha
     answer: str = StudyConfig.answer
     predictor: str = StudyConfig.predictor
+    inner_repeats: int = StudyConfig.inner_repeats
     fqe: bool = True
     offline: bool = True
     demonstrations: tuple[int, ...] = ()
@@ -118,6 +119,8 @@ class EvaluationConfig:
             raise ValueError(f"evaluation.folds={self.folds}: cross-validation needs at least 2 folds")
         if self.repeats < 1:
             raise ValueError(f"evaluation.repeats={self.repeats}: must be at least 1")
+        if self.inner_repeats < 1:
+            raise ValueError(f"evaluation.inner_repeats={self.inner_repeats}: must be at least 1")
         if self.alpha < 0:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
         check_answer(self.answer, self.predictor, "evaluation.")
@@ -127,7 +130,8 @@ class EvaluationConfig:
     @property
     def study(self) -> StudyConfig:
         """The cross-validation and answer settings, as the method takes them."""
-        return StudyConfig(self.folds, self.repeats, self.seed, self.alpha, self.answer, self.predictor)
+        return StudyConfig(self.folds, self.repeats, self.seed, self.alpha, self.answer, self.predictor,
+                           self.inner_repeats)
 
     @property
     def canonical(self) -> dict:

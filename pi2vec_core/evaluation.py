@@ -112,6 +112,10 @@ def spearman(values: np.ndarray, predictions: np.ndarray) -> float:
     ranking information).
     """
     _check_pair(values, predictions)
+    return _spearman(values, predictions)
+
+
+def _spearman(values: np.ndarray, predictions: np.ndarray) -> float:
     if len(values) < 2:
         return float("nan")
     if np.ptp(values) == 0 or np.ptp(predictions) == 0:
@@ -119,9 +123,15 @@ def spearman(values: np.ndarray, predictions: np.ndarray) -> float:
     return _correlation(average_ranks(values), average_ranks(predictions))  # scipy's spearmanr
 
 
+SMALL_RANKS = 32  # up to this many values, ranks by pairwise comparison (O(n²), no sort)
+
+
 def average_ranks(x: np.ndarray) -> np.ndarray:
     """Ranks 1..n, ties sharing their mean rank (scipy's rankdata "average", without its per-call overhead,
     which dominated the studies' inner cross-validation)."""
+    if len(x) <= SMALL_RANKS:  # a held-out fold: count the smaller and the equal values, in 4 array operations
+        below, equal = x[None, :] < x[:, None], x[None, :] == x[:, None]
+        return 1.0 + below.sum(axis=1) + 0.5 * (equal.sum(axis=1) - 1)
     order = np.argsort(x, kind="mergesort")
     position = np.empty(len(x), dtype=np.intp)
     position[order] = np.arange(len(x))
@@ -401,14 +411,34 @@ def select_representation(
     if k < 2 or np.ptp(values) == 0:
         return names[0]
     best_key, best_name = None, names[0]
+    splits = cv_splits(len(values), k, repeats, seed)
     for name in names:
-        inner = cross_validate(representations[name], values, k, repeats, seed,
-                               (regressions or {}).get(name, regression)).summary
-        regret, rho = inner["regret_at_1"].mean, -np.nan_to_num(inner["spearman"].mean)
-        key = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"].mean, regret)}[criterion]
+        inner = inner_scores(representations[name], values, splits, (regressions or {}).get(name, regression))
+        regret, rho = inner["regret_at_1"], -np.nan_to_num(inner["spearman"])
+        key = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret)}[criterion]
         if best_key is None or key < best_key:
             best_key, best_name = key, name
     return best_name
+
+
+def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regression: RegressionConfig) -> dict[str, float]:
+    """The selection's criteria, each a mean over the held-out folds of ``splits`` as ``cross_validate``'s
+    summary has it (NaN folds left out), computed without the other metrics and the intervals: every
+    inner-CV choice runs this on each candidate for each outer fold, tens of thousands of fits a study."""
+    value_range = _value_range(values)
+    scores: dict[str, list[float]] = {"nmae": [], "spearman": [], "regret_at_1": []}
+    for train, test in splits:
+        predictions = fit_regressor(representations[train], values[train], regression).predict(representations[test])
+        held_out = values[test]
+        scores["nmae"].append(float(np.mean(np.abs(held_out - predictions)) / value_range))
+        scores["spearman"].append(_spearman(held_out, predictions))
+        top = predictions == predictions.max()
+        scores["regret_at_1"].append(float((held_out.max() - held_out[top].mean()) / value_range))
+    means = {}
+    for name, per_fold in scores.items():
+        finite = np.asarray(per_fold)[np.isfinite(per_fold)]
+        means[name] = float(finite.mean()) if len(finite) else float("nan")
+    return means
 
 
 def best_phi_cross_validate(

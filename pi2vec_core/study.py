@@ -62,6 +62,9 @@ PREDICTORS = ("ridge", "gp")
 # chosen on the team camera study's corner3 decide settings by the rule written before them
 # (docs/RESULTS.md). The paper's BEST-φ is PAPER_ANSWER.
 DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-with-estimates", "gp"
+# Partitions each inner-CV choice averages over: with 8 training policies one partition's regret@1 is
+# a coin toss between candidates; 10 was decided by the rule written first ("A steadier pick").
+DEFAULT_INNER_REPEATS = 10
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
@@ -107,7 +110,8 @@ class PsiLabel:
 @dataclass(frozen=True)
 class StudyConfig:
     """Outer CV (folds, repeats, seed), the ridge's alpha, the answer rule (a key of ANSWERS) and
-    its predictor (PREDICTORS)."""
+    its predictor (PREDICTORS); ``inner_repeats``: the shuffled partitions each inner-CV choice (the
+    answer's representation, the tuned baselines' ridge) averages over."""
 
     folds: int = 3
     repeats: int = 10
@@ -115,9 +119,12 @@ class StudyConfig:
     alpha: float = 1.0
     answer: str = DEFAULT_ANSWER
     predictor: str = DEFAULT_PREDICTOR
+    inner_repeats: int = DEFAULT_INNER_REPEATS
 
     def __post_init__(self) -> None:
         check_answer(self.answer, self.predictor)
+        if self.inner_repeats < 1:
+            raise ValueError(f"inner_repeats={self.inner_repeats}: must be at least 1")
 
 
 def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
@@ -240,7 +247,7 @@ def run_study(
         elif len(pool) > 1:
             results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
                 pool, values, config.folds, config.repeats, config.seed, regression,
-                regressions=candidate_regressions(pool, config)))
+                inner_repeats=config.inner_repeats, regressions=candidate_regressions(pool, config)))
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
@@ -275,7 +282,7 @@ def tuned_cross_validate(representation: np.ndarray, values: np.ndarray, config:
     """A baseline fitted with the care the answer gets: per outer fold, its ridge's α and scaling are
     chosen by inner CV on the training policies (``tuned_variants``, by NMAE), then fitted there."""
     return best_phi_cross_validate(tuned_variants(representation), values, config.folds, config.repeats, config.seed,
-                                   RegressionConfig(alpha=1.0), criterion="nmae")
+                                   RegressionConfig(alpha=1.0), inner_repeats=config.inner_repeats, criterion="nmae")
 
 
 def gp_answer_cross_validate(pool: Mapping[str, np.ndarray], evidence: Evidence, config: StudyConfig,
@@ -356,10 +363,10 @@ def rank_new_policies(
 
 def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray], candidates: tuple[str, ...],
                            config: StudyConfig) -> str:
-    """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies (each
-    candidate with its own regressor, ``candidate_regressions``)."""
+    """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies, over
+    ``config.inner_repeats`` partitions (each candidate with its own regressor, ``candidate_regressions``)."""
     return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
-                                 RegressionConfig(alpha=config.alpha),
+                                 RegressionConfig(alpha=config.alpha), config.inner_repeats,
                                  regressions=candidate_regressions(candidates, config))
 
 

@@ -8,7 +8,8 @@ from pi2vec_core.evaluation import cross_validate, select_representation
 from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
 from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel, StudyConfig, answer_pool,
-                               answer_row, join_blocks, rank_new_policies, run_study, with_joined)
+                               answer_row, join_blocks, rank_new_policies, ranking_representation, run_study,
+                               with_joined)
 from pi2vec_core.uncertainty import Evidence
 from storage.reports import answer_line, predictor_phrase
 
@@ -163,6 +164,25 @@ def test_the_gp_answer_falls_back_to_the_ridge_where_its_noise_explains_most_of_
 def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
     assert EvaluationConfig().study == StudyConfig()
     assert (StudyConfig().answer, StudyConfig().predictor) == ("best-with-estimates", "gp")  # docs/RESULTS.md's decision
+    assert StudyConfig().inner_repeats == 10  # "A steadier pick" in docs/RESULTS.md
+    with pytest.raises(ValueError, match="inner_repeats=0"):
+        StudyConfig(inner_repeats=0)
+    with pytest.raises(ValueError, match="evaluation.inner_repeats=0"):
+        EvaluationConfig(inner_repeats=0)
+
+
+def test_the_ranking_picks_by_the_inner_criterion_averaged_over_inner_repeats_partitions():
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=9)
+    candidates = {f"r{k}": values[:, None] + rng.normal(scale=2.0, size=(9, 2)) for k in range(8)}
+    picks = set()
+    for inner in (1, 10):
+        summary = {n: cross_validate(r, values, 3, inner, 0).summary for n, r in candidates.items()}
+        expected = min(summary, key=lambda n: (summary[n]["regret_at_1"].mean, -summary[n]["spearman"].mean, n))
+        config = StudyConfig(folds=3, inner_repeats=inner, predictor="ridge")
+        assert ranking_representation(values, candidates, tuple(candidates), config) == expected
+        picks.add(expected)
+    assert len(picks) == 2  # this draw: one partition and ten pick differently
 
 
 def test_a_psi_label_is_a_record_with_its_table_rows():

@@ -10,6 +10,7 @@ from pi2vec_core.evaluation import (
     cross_validate,
     cv_splits,
     fit_regressor,
+    inner_scores,
     fit_reward_weights,
     mmrv,
     nmae,
@@ -55,12 +56,25 @@ def test_average_ranks_and_spearman_equal_scipys():
     from scipy import stats
 
     rng = np.random.default_rng(0)
-    for size in (2, 5, 31):
+    for size in (2, 3, 5, 31, 32, 33, 80):  # both sides of SMALL_RANKS
         x = rng.integers(0, 4, size=size).astype(float)  # many ties
         y = rng.normal(size=size)
         np.testing.assert_array_equal(average_ranks(x), stats.rankdata(x))
         if np.ptp(x) > 0:
             assert spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic, abs=1e-12)
+
+
+def test_inner_scores_are_the_cross_validation_summary_means_of_the_selection_criteria():
+    rng = np.random.default_rng(5)
+    values = np.r_[rng.normal(size=9), 0.0, 0.0]  # a tie: regret@1 averages over the tied top
+    representation = rng.normal(size=(11, 3))
+    representation[-1] = representation[-2]
+    for folds, repeats in ((3, 4), (11, 1)):  # leave-one-out: Spearman is NaN on every fold
+        summary = cross_validate(representation, values, folds, repeats, 2).summary
+        scores = inner_scores(representation, values, cv_splits(11, folds, repeats, 2), RegressionConfig())
+        assert scores["nmae"] == summary["nmae"].mean and scores["regret_at_1"] == summary["regret_at_1"].mean
+        assert scores["spearman"] == summary["spearman"].mean or (np.isnan(scores["spearman"])
+                                                                  and np.isnan(summary["spearman"].mean))
 
 
 def test_pearson_by_hand_with_constants_and_single_fold():

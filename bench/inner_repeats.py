@@ -1,0 +1,131 @@
+"""The inner CV's partitions: the answer and the tuned baselines with 1 and with 10, side by side.
+
+    .venv/bin/python bench/inner_repeats.py [--inner 1 10] [--settings pi2vec-store:assembly-v3 ...]
+
+Reads each setting's newest completed run from its store (read-only: the Ψ, Actions, action MSE, FQE
+and measured returns the run left; nothing is trained) and runs the study once per ``--inner``
+value (``StudyConfig.inner_repeats``) with the answer ``best-with-estimates`` and the GP predictor,
+on the run's own outer folds. Prints per setting the answer row and the baselines (Actions tuned,
+action MSE and FQE as they are), the representation the ranking picks with every policy measured,
+and the decision written in docs/RESULTS.md before these figures ("A steadier pick"): over the
+DECIDE settings, mean ρ − regret@1 of the answer and the settings where it is below the best
+baseline by more than its own interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pi2vec_core.study import (ACTION_MSE, ACTIONS, FQE, PsiLabel, StudyConfig, answer_row,  # noqa: E402
+                               ranking_representation, run_study)
+
+ANSWER = "best-with-estimates"
+CORNER3 = "bench-store/team-study-corner3"
+DECIDE = ("pi2vec-store:assembly-v3", f"{CORNER3}:team-assembly-v3-corner3@corner3",
+          f"{CORNER3}:team-button-press-v3-corner3@corner3")
+REPORT = (f"{CORNER3}:team-door-open-v3-corner3@corner3", f"{CORNER3}:team-drawer-open-v3-corner3@corner3",
+          f"{CORNER3}:team-bin-picking-v3-corner3@corner3")
+
+
+def load_setting(store: str, setting: str):
+    """The snapshot of the setting's newest completed run, its pool built for ANSWER, and its study config."""
+    from storage.catalog import Catalog
+    from tasks.ranking import read_snapshot
+
+    catalog = Catalog.open_existing(Path(store))
+    run_id = catalog.latest_run(setting)
+    if run_id is None:
+        return None
+    (inputs,), = catalog.query("select ranking_inputs from runs where run_id = ?", [run_id])
+    inputs = json.loads(inputs)
+    by_id = {p["policy_id"]: p for p in catalog.policies(inputs["policy_ids"]) if p["task"] == setting}
+    policies = [by_id[i] for i in inputs["policy_ids"] if i in by_id and by_id[i]["status"] == "ok"]
+    policies.sort(key=lambda p: (p["name"], p["policy_id"]))  # the evaluate task's order: its folds
+    snapshot = read_snapshot(catalog, setting, inputs["catalog_key"], policies,
+                             [PsiLabel.parse(key) for key in inputs["labels"]], ANSWER, complete=False)
+    return snapshot, {k: v for k, v in inputs["study"].items() if k in ("folds", "repeats", "seed", "alpha")}
+
+
+def study_rows(snapshot, study: StudyConfig) -> tuple[dict, str, float]:
+    """(row -> CVResult, the ranking's pick with every policy measured, CPU seconds)."""
+    measured = snapshot.measured
+    fitted = snapshot.rows(measured)
+    unfitted = {name: estimate[measured] for name, estimate in snapshot.estimates.items()}
+    started = time.process_time()
+    results = run_study(snapshot.values, fitted, (), unfitted, study, snapshot.candidates, snapshot.evidence())
+    chosen = ranking_representation(snapshot.values, fitted, snapshot.candidates, study)
+    return results, chosen, time.process_time() - started
+
+
+def mean_half(result, metric: str) -> tuple[float, float]:
+    summary = result.summary[metric]
+    return summary.mean, float(np.nan_to_num((summary.high - summary.low) / 2))
+
+
+def failures(results: dict, answer: str) -> list[str]:
+    """Where the answer is below the best baseline by more than its own interval (as bench/team_study.py)."""
+    baselines = [results[n] for n in (ACTIONS, ACTION_MSE, FQE) if n in results]
+    rho, rho_half = mean_half(results[answer], "spearman")
+    regret, regret_half = mean_half(results[answer], "regret_at_1")
+    best_rho = max(b.summary["spearman"].mean for b in baselines)
+    best_regret = min(b.summary["regret_at_1"].mean for b in baselines)
+    out = []
+    if rho < best_rho - rho_half:
+        out.append(f"ρ {rho:.3f} < {best_rho:.3f}")
+    if regret > best_regret + regret_half:
+        out.append(f"regret@1 {regret:.3f} > {best_regret:.3f}")
+    return out
+
+
+def cell(result) -> str:
+    (rho, rho_half), (regret, regret_half) = mean_half(result, "spearman"), mean_half(result, "regret_at_1")
+    return f"{rho:.3f} ± {rho_half:.3f} / {regret:.3f} ± {regret_half:.3f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--inner", type=int, nargs="+", default=[1, 10])
+    parser.add_argument("--settings", nargs="+", default=[*DECIDE, *REPORT], help="store:setting")
+    args = parser.parse_args()
+    answer = answer_row(ANSWER, "gp")
+    criteria: dict[int, list[float]] = {n: [] for n in args.inner}
+    failed: dict[int, dict[str, list[str]]] = {n: {} for n in args.inner}
+    print("| setting | role | inner | Actions (tuned) | action MSE (no fit) | FQE | answer | ranking picks | CPU-s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for spec in args.settings:
+        store, _, setting = spec.partition(":")
+        loaded = load_setting(store, setting)
+        if loaded is None:
+            print(f"| {setting} | (no completed run in {store}) |")
+            continue
+        snapshot, outer = loaded
+        role = "decide" if spec in DECIDE else "report"
+        for inner in args.inner:
+            results, chosen, seconds = study_rows(snapshot, StudyConfig(**outer, answer=ANSWER, inner_repeats=inner))
+            baselines = [cell(results[n]) if n in results else "n/a" for n in (ACTIONS, ACTION_MSE, FQE)]
+            print(f"| {setting} | {role} | {inner} | {' | '.join(baselines)} | {cell(results[answer])} | {chosen} | "
+                  f"{seconds:.1f} |", flush=True)
+            if role == "decide":
+                summary = results[answer].summary
+                criteria[inner].append(summary["spearman"].mean - summary["regret_at_1"].mean)
+                if below := failures(results, answer):
+                    failed[inner][setting] = below
+    if all(len(c) == len(DECIDE) for c in criteria.values()) and {1, 10} <= set(args.inner):
+        current, challenger = np.mean(criteria[1]), np.mean(criteria[10])
+        adopt = challenger >= current and len(failed[10]) <= len(failed[1])
+        print(f"\ndecision: mean ρ − regret@1 over the decide settings: inner 1 {current:.3f}, inner 10 "
+              f"{challenger:.3f}; below a baseline beyond its interval: inner 1 on {failed[1] or 'none'}, inner 10 on "
+              f"{failed[10] or 'none'}: {'10' if adopt else '1'}")
+
+
+if __name__ == "__main__":
+    main()
