@@ -1,15 +1,18 @@
-"""The inner CV's partitions: the answer and the tuned baselines with 1 and with 10, side by side.
+"""Answer rules and the inner CV's partitions, side by side on stored runs (evaluation only).
 
-    .venv/bin/python bench/inner_repeats.py [--inner 1 10] [--settings pi2vec-store:assembly-v3 ...]
+    .venv/bin/python bench/inner_repeats.py [--variants best-with-estimates:1 best-with-estimates:10]
+                                            [--settings pi2vec-store:assembly-v3 ...]
 
 Reads each setting's newest completed run from its store (read-only: the Ψ, Actions, action MSE, FQE
-and measured returns the run left; nothing is trained) and runs the study once per ``--inner``
-value (``StudyConfig.inner_repeats``) with the answer ``best-with-estimates`` and the GP predictor,
-on the run's own outer folds. Prints per setting the answer row and the baselines (Actions tuned,
-action MSE and FQE as they are), the representation the ranking picks with every policy measured,
-and the decision written in docs/RESULTS.md before these figures ("A steadier pick"): over the
-DECIDE settings, mean ρ − regret@1 of the answer and the settings where it is below the best
-baseline by more than its own interval.
+and measured returns the run left; nothing is trained) and runs the study once per variant
+``answer:inner_repeats`` (the GP predictor), on the run's own outer folds. Prints per setting the
+answer row and the baselines (Actions tuned, action MSE and FQE as they are), the representation
+the ranking picks with every policy measured, and the decision written in docs/RESULTS.md before
+the figures: over the DECIDE settings, each variant's mean ρ − regret@1 and the settings where it
+is below the best baseline by more than its own interval; a later variant replaces the first if
+its criterion is higher (not lower, for the default variants: "A steadier pick") and it fails on
+no more settings ("Plain Actions and plain Ψ in the answer's pool": --variants
+best-with-estimates:10 best-of-all-with-estimates:10).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ sys.path.insert(0, str(REPO))
 from pi2vec_core.study import (ACTION_MSE, ACTIONS, FQE, PsiLabel, StudyConfig, answer_row,  # noqa: E402
                                ranking_representation, run_study)
 
-ANSWER = "best-with-estimates"
+DEFAULT_VARIANTS = ("best-with-estimates:1", "best-with-estimates:10")
 CORNER3 = "bench-store/team-study-corner3"
 DECIDE = ("pi2vec-store:assembly-v3", f"{CORNER3}:team-assembly-v3-corner3@corner3",
           f"{CORNER3}:team-button-press-v3-corner3@corner3")
@@ -36,8 +39,8 @@ REPORT = (f"{CORNER3}:team-door-open-v3-corner3@corner3", f"{CORNER3}:team-drawe
           f"{CORNER3}:team-bin-picking-v3-corner3@corner3")
 
 
-def load_setting(store: str, setting: str):
-    """The snapshot of the setting's newest completed run, its pool built for ANSWER, and its study config."""
+def load_setting(store: str, setting: str, answer: str):
+    """The snapshot of the setting's newest completed run with its pool built for ``answer``, and its outer CV."""
     from storage.catalog import Catalog
     from tasks.ranking import read_snapshot
 
@@ -51,7 +54,7 @@ def load_setting(store: str, setting: str):
     policies = [by_id[i] for i in inputs["policy_ids"] if i in by_id and by_id[i]["status"] == "ok"]
     policies.sort(key=lambda p: (p["name"], p["policy_id"]))  # the evaluate task's order: its folds
     snapshot = read_snapshot(catalog, setting, inputs["catalog_key"], policies,
-                             [PsiLabel.parse(key) for key in inputs["labels"]], ANSWER, complete=False)
+                             [PsiLabel.parse(key) for key in inputs["labels"]], answer, complete=False)
     return snapshot, {k: v for k, v in inputs["study"].items() if k in ("folds", "repeats", "seed", "alpha")}
 
 
@@ -93,38 +96,47 @@ def cell(result) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--inner", type=int, nargs="+", default=[1, 10])
+    parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), help="answer:inner_repeats")
     parser.add_argument("--settings", nargs="+", default=[*DECIDE, *REPORT], help="store:setting")
     args = parser.parse_args()
-    answer = answer_row(ANSWER, "gp")
-    criteria: dict[int, list[float]] = {n: [] for n in args.inner}
-    failed: dict[int, dict[str, list[str]]] = {n: {} for n in args.inner}
-    print("| setting | role | inner | Actions (tuned) | action MSE (no fit) | FQE | answer | ranking picks | CPU-s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    variants = [(answer, int(inner)) for answer, _, inner in (v.partition(":") for v in args.variants)]
+    criteria: dict[int, list[float]] = {i: [] for i in range(len(variants))}
+    failed: dict[int, dict[str, list[str]]] = {i: {} for i in range(len(variants))}
+    print("| setting | role | answer | inner | Actions (tuned) | action MSE (no fit) | FQE | answer row | ranking picks "
+          "| CPU-s |\n|---|---|---|---|---|---|---|---|---|---|")
     for spec in args.settings:
         store, _, setting = spec.partition(":")
-        loaded = load_setting(store, setting)
-        if loaded is None:
-            print(f"| {setting} | (no completed run in {store}) |")
-            continue
-        snapshot, outer = loaded
         role = "decide" if spec in DECIDE else "report"
-        for inner in args.inner:
-            results, chosen, seconds = study_rows(snapshot, StudyConfig(**outer, answer=ANSWER, inner_repeats=inner))
+        for i, (answer, inner) in enumerate(variants):
+            loaded = load_setting(store, setting, answer)
+            if loaded is None:
+                print(f"| {setting} | (no completed run in {store}) |")
+                break
+            snapshot, outer = loaded
+            results, chosen, seconds = study_rows(snapshot, StudyConfig(**outer, answer=answer, inner_repeats=inner))
+            row = answer_row(answer, "gp")
             baselines = [cell(results[n]) if n in results else "n/a" for n in (ACTIONS, ACTION_MSE, FQE)]
-            print(f"| {setting} | {role} | {inner} | {' | '.join(baselines)} | {cell(results[answer])} | {chosen} | "
-                  f"{seconds:.1f} |", flush=True)
+            print(f"| {setting} | {role} | {answer} | {inner} | {' | '.join(baselines)} | {cell(results[row])} | "
+                  f"{chosen} | {seconds:.1f} |", flush=True)
             if role == "decide":
-                summary = results[answer].summary
-                criteria[inner].append(summary["spearman"].mean - summary["regret_at_1"].mean)
-                if below := failures(results, answer):
-                    failed[inner][setting] = below
-    if all(len(c) == len(DECIDE) for c in criteria.values()) and {1, 10} <= set(args.inner):
-        current, challenger = np.mean(criteria[1]), np.mean(criteria[10])
-        adopt = challenger >= current and len(failed[10]) <= len(failed[1])
-        print(f"\ndecision: mean ρ − regret@1 over the decide settings: inner 1 {current:.3f}, inner 10 "
-              f"{challenger:.3f}; below a baseline beyond its interval: inner 1 on {failed[1] or 'none'}, inner 10 on "
-              f"{failed[10] or 'none'}: {'10' if adopt else '1'}")
+                summary = results[row].summary
+                criteria[i].append(summary["spearman"].mean - summary["regret_at_1"].mean)
+                if below := failures(results, row):
+                    failed[i][setting] = below
+    if any(len(c) < len(DECIDE) for c in criteria.values()):
+        print("\ndecision: not every decide setting has run")
+        return
+    means = {i: float(np.mean(c)) for i, c in criteria.items()}
+    lenient = tuple(args.variants) == DEFAULT_VARIANTS  # "A steadier pick": not lower
+    chosen = 0
+    for i in range(1, len(variants)):
+        better = means[i] >= means[chosen] if lenient else means[i] > means[chosen]
+        if better and len(failed[i]) <= len(failed[chosen]):
+            chosen = i
+    print("\ndecision: mean ρ − regret@1 over the decide settings and where below a baseline beyond its interval:")
+    for i, name in enumerate(args.variants):
+        print(f"  {name}: {means[i]:.3f}; {failed[i] or 'none'}")
+    print(f"  chosen: {args.variants[chosen]}")
 
 
 if __name__ == "__main__":

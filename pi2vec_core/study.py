@@ -54,14 +54,17 @@ ANSWERS = {
     "best-of-all": "every Ψ, Actions and every Ψ ⊕ Actions",
     "best-with-baselines": "every Ψ ⊕ Actions, Actions, action MSE and FQE (fitted)",
     "best-with-estimates": "every Ψ ⊕ Actions, and action MSE and FQE each in its own order",
+    "best-of-all-with-estimates": "every Ψ, Actions, every Ψ ⊕ Actions, and action MSE and FQE each in its own order",
 }
+WITH_ESTIMATES = ("best-with-estimates", "best-of-all-with-estimates")  # the rules that add ESTIMATE_ORDERS
 # What predicts the returns from the chosen representation: the paper's ridge, or the posterior
 # mean of the GP that already gives the intervals (nonlinear, on standardised features).
 PREDICTORS = ("ridge", "gp")
 # The one set of defaults (the pipeline's [evaluation] config takes these too): the product's answer,
-# chosen on the team camera study's corner3 decide settings by the rule written before them
-# (docs/RESULTS.md). The paper's BEST-φ is PAPER_ANSWER.
-DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-with-estimates", "gp"
+# chosen on the quickstart and the team camera study's corner3 decide settings by the rule written
+# before them (docs/RESULTS.md, "Plain Actions and plain Ψ in the answer's pool"). The paper's BEST-φ
+# is PAPER_ANSWER.
+DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-of-all-with-estimates", "gp"
 # Partitions each inner-CV choice averages over: with 8 training policies one partition's regret@1 is
 # a coin toss between candidates; 10 was decided by the rule written first ("A steadier pick").
 DEFAULT_INNER_REPEATS = 10
@@ -147,7 +150,7 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     """(fitted, new, candidates) for ``answer``: the joined representations it needs are added.
 
     Without any Ψ, or without Actions where the rule needs it, the pool falls back to what exists
-    (Actions alone when there is no Ψ). "best-with-estimates" adds the ESTIMATE_ORDERS columns of
+    (Actions alone when there is no Ψ). The WITH_ESTIMATES rules add the ESTIMATE_ORDERS columns of
     the estimates present (from their fitted 1-d rows)."""
     if answer not in ANSWERS:
         raise ValueError(f"answer={answer!r}: choose one of {sorted(ANSWERS)}")
@@ -155,14 +158,14 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     has_actions = ACTIONS in fitted
     fallback = (ACTIONS,) if has_actions else ()
     joins: tuple[str, ...] = ()
-    if answer in ("best-joined", "best-of-all", "best-with-baselines", "best-with-estimates") and has_actions \
-            and psi_names:
+    if answer in ("best-joined", "best-of-all", "best-with-baselines", *WITH_ESTIMATES) and has_actions and psi_names:
         fitted, new = with_joined(fitted, new, psi_names, ACTIONS)
         joins = tuple(name + JOINED for name in psi_names)
-    actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all") else ()
+    actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all",
+                                                       "best-of-all-with-estimates") else ()
     baselines = tuple(name for name in TUNED_BASELINES if name in fitted)
     orders: tuple[str, ...] = ()
-    if answer == "best-with-estimates":
+    if answer in WITH_ESTIMATES:
         for name, (column, sign) in ESTIMATE_ORDERS.items():
             if column in fitted:
                 fitted[name] = sign * fitted[column]
@@ -171,7 +174,8 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
                 orders += (name,)
     pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
             "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines,
-            "best-with-estimates": (joins or psi_names or fallback) + orders}[answer]
+            "best-with-estimates": (joins or psi_names or fallback) + orders,
+            "best-of-all-with-estimates": psi_names + actions + joins + orders}[answer]
     return fitted, new, pool or (ACTIONS,)
 
 

@@ -54,6 +54,8 @@ def test_with_joined_scales_over_measured_and_new_rows_together_then_splits_them
     ("best-of-all", ("π2vec a", "π2vec b", ACTIONS, "π2vec a" + JOINED, "π2vec b" + JOINED)),
     ("best-with-baselines", ("π2vec a" + JOINED, "π2vec b" + JOINED, ACTIONS, "FQE (fit)")),
     ("best-with-estimates", ("π2vec a" + JOINED, "π2vec b" + JOINED, "FQE (its order)")),
+    ("best-of-all-with-estimates", ("π2vec a", "π2vec b", ACTIONS, "π2vec a" + JOINED, "π2vec b" + JOINED,
+                                    "FQE (its order)")),
 ])
 def test_answer_pool_lists_what_each_rule_chooses_among(answer, pool):
     rng = np.random.default_rng(2)
@@ -163,7 +165,7 @@ def test_the_gp_answer_falls_back_to_the_ridge_where_its_noise_explains_most_of_
 
 def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
     assert EvaluationConfig().study == StudyConfig()
-    assert (StudyConfig().answer, StudyConfig().predictor) == ("best-with-estimates", "gp")  # docs/RESULTS.md's decision
+    assert (StudyConfig().answer, StudyConfig().predictor) == ("best-of-all-with-estimates", "gp")  # docs/RESULTS.md
     assert StudyConfig().inner_repeats == 10  # "A steadier pick" in docs/RESULTS.md
     with pytest.raises(ValueError, match="inner_repeats=0"):
         StudyConfig(inner_repeats=0)
