@@ -3,10 +3,12 @@
     .venv/bin/python bench/evaluation_speed.py [--store pi2vec-store] [--rounds 3]
 
 Runs ``run_study`` on the latest run of a store (its measured policies, every fitted row, the
-answer's pool, the GP answer) with the closed-form ridge and ranks the core uses, and with the
-reference implementations they replaced (scikit-learn's Ridge / LinearRegression, scipy's
-spearmanr, a t quantile per summary) patched in, alternating A B A B in one process. Prints
-seconds per study for each, their ratio, and the largest difference between the two tables.
+answer's pool, the GP answer) with the closed-form ridge and ranks the core uses; with the inner
+CV's criteria scored one fold at a time through ``cross_validate`` (as before the batched
+``inner_scores``); and with the reference implementations they replaced (scikit-learn's Ridge /
+LinearRegression, scipy's spearmanr, a t quantile per summary) patched in as well, alternating in
+one process. Prints seconds per study for each, their ratios, and the largest difference between
+the tables.
 """
 
 from __future__ import annotations
@@ -54,15 +56,33 @@ def reference_summarise(per_fold):
     return MetricSummary(mean, mean - half, mean + half, len(finite))
 
 
+def per_fold_inner_scores(representations, values, splits, regression):
+    """The selection's criteria from a full cross-validation, one fold at a time (before the batch)."""
+    repeats = sum(len(test) for _, test in splits) // len(values)  # each partition holds out every policy once
+    result = evaluation.collect_folds(values, splits, len(splits) // repeats, lambda train, test: evaluation.fit_regressor(
+        representations[train], values[train], regression).predict(representations[test]))
+    return {name: result.summary[name].mean for name in ("nmae", "spearman", "regret_at_1")}
+
+
 @contextlib.contextmanager
-def reference_implementations():
-    saved = evaluation.fit_regressor, evaluation.spearman, evaluation.summarise
-    evaluation.fit_regressor, evaluation.spearman, evaluation.summarise = (
-        reference_regressor, reference_spearman, reference_summarise)
+def patched(**replacements):
+    saved = {name: getattr(evaluation, name) for name in replacements}
+    for name, value in replacements.items():
+        setattr(evaluation, name, value)
     try:
         yield
     finally:
-        evaluation.fit_regressor, evaluation.spearman, evaluation.summarise = saved
+        for name, value in saved.items():
+            setattr(evaluation, name, value)
+
+
+IMPLEMENTATIONS = {
+    "closed form, batched inner scores (now)": {},
+    "closed form, per-fold inner scores": {"inner_scores": per_fold_inner_scores},
+    "scikit-learn / scipy, per-fold inner scores": {
+        "inner_scores": per_fold_inner_scores, "fit_regressor": reference_regressor, "spearman": reference_spearman,
+        "summarise": reference_summarise},
+}
 
 
 def main() -> None:
@@ -84,23 +104,23 @@ def main() -> None:
         return run_study(values, fitted, snapshot.psi_rows, unfitted, state.study, snapshot.candidates,
                          snapshot.evidence())
 
-    timings = {"closed form": [], "scikit-learn / scipy": []}
+    timings = {label: [] for label in IMPLEMENTATIONS}
     tables = {}
     for _ in range(args.rounds):
-        for label in timings:
-            with reference_implementations() if label != "closed form" else contextlib.nullcontext():
+        for label, replacements in IMPLEMENTATIONS.items():
+            with patched(**replacements):
                 started = time.process_time()
                 tables[label] = study()
                 timings[label].append(time.process_time() - started)
-    fast, slow = np.median(timings["closed form"]), np.median(timings["scikit-learn / scipy"])
-    difference = max(abs(getattr(tables["closed form"][row].summary[m], "mean") -
-                         getattr(tables["scikit-learn / scipy"][row].summary[m], "mean"))
-                     for row in tables["closed form"] for m in METRICS)
-    print(f"{state.task}: {int(measured.sum())} measured policies, {len(tables['closed form'])} rows, "
-          f"{state.study.folds}-fold × {state.study.repeats}")
+    now = next(iter(IMPLEMENTATIONS))
+    print(f"{state.task}: {int(measured.sum())} measured policies, {len(tables[now])} rows, "
+          f"{state.study.folds}-fold × {state.study.repeats}, inner CV over {state.study.inner_repeats} partitions")
     for label, seconds in timings.items():
-        print(f"  {label:<22} {np.median(seconds):6.2f} CPU-s per study (median of {args.rounds})")
-    print(f"  ratio {slow / fast:.1f}×; largest difference of a table entry: {difference:.2e}")
+        difference = max(abs(tables[now][row].summary[m].mean - tables[label][row].summary[m].mean)
+                         for row in tables[now] for m in METRICS)
+        print(f"  {label:<44} {np.median(seconds):6.2f} CPU-s per study (median of {args.rounds}), "
+              f"{np.median(seconds) / np.median(timings[now]):5.1f}× now; largest difference of a table entry "
+              f"{difference:.2e}")
 
 
 if __name__ == "__main__":

@@ -423,22 +423,74 @@ def select_representation(
 
 def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regression: RegressionConfig) -> dict[str, float]:
     """The selection's criteria, each a mean over the held-out folds of ``splits`` as ``cross_validate``'s
-    summary has it (NaN folds left out), computed without the other metrics and the intervals: every
-    inner-CV choice runs this on each candidate for each outer fold, tens of thousands of fits a study."""
+    summary has it (NaN folds left out), without the other metrics and the intervals: every inner-CV
+    choice runs this on each candidate for each outer fold, tens of thousands of fits a study. Splits
+    of equal sizes are fitted and scored as one batch (``_batched_ridge``)."""
     value_range = _value_range(values)
-    scores: dict[str, list[float]] = {"nmae": [], "spearman": [], "regret_at_1": []}
-    for train, test in splits:
-        predictions = fit_regressor(representations[train], values[train], regression).predict(representations[test])
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, (train, test) in enumerate(splits):
+        groups.setdefault((len(train), len(test)), []).append(i)
+    scores = {name: np.empty(len(splits)) for name in ("nmae", "spearman", "regret_at_1")}
+    for members in groups.values():
+        train = np.stack([splits[i][0] for i in members])
+        test = np.stack([splits[i][1] for i in members])
+        predictions = _batched_ridge(representations[train], values[train], representations[test], regression)
         held_out = values[test]
-        scores["nmae"].append(float(np.mean(np.abs(held_out - predictions)) / value_range))
-        scores["spearman"].append(_spearman(held_out, predictions))
-        top = predictions == predictions.max()
-        scores["regret_at_1"].append(float((held_out.max() - held_out[top].mean()) / value_range))
+        scores["nmae"][members] = np.abs(held_out - predictions).mean(axis=1) / value_range
+        top = predictions == predictions.max(axis=1, keepdims=True)
+        best_picked = (held_out * top).sum(axis=1) / top.sum(axis=1)
+        scores["regret_at_1"][members] = (held_out.max(axis=1) - best_picked) / value_range
+        scores["spearman"][members] = _batched_spearman(held_out, predictions)
     means = {}
     for name, per_fold in scores.items():
-        finite = np.asarray(per_fold)[np.isfinite(per_fold)]
+        finite = per_fold[np.isfinite(per_fold)]
         means[name] = float(finite.mean()) if len(finite) else float("nan")
     return means
+
+
+def _batched_ridge(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, config: RegressionConfig) -> np.ndarray:
+    """``fit_regressor(train_x[s], train_y[s], config).predict(test_x[s])`` for every s of a batch [S, n, D]."""
+    mean = train_x.mean(axis=1, keepdims=True)
+    scale = np.ones_like(mean)
+    if config.standardize:
+        var, n, eps = train_x.var(axis=1, keepdims=True), train_x.shape[1], np.finfo(np.float64).eps
+        scale = np.where(var <= n * eps * var + (n * mean * eps) ** 2, 1.0, np.sqrt(var))
+    centred = (train_x - mean) / scale
+    target = train_y - train_y.mean(axis=1, keepdims=True)
+    n, d = centred.shape[1:]
+    if config.alpha == 0 and d == 1:  # least squares on one column (min norm: 0 on a constant one)
+        xx, xy = (centred[..., 0] ** 2).sum(axis=1), (centred[..., 0] * target).sum(axis=1)
+        coef = np.where(xx > 0, xy / np.where(xx > 0, xx, 1.0), 0.0)[:, None]
+    elif config.alpha == 0:
+        coef = np.stack([np.linalg.lstsq(c, y, rcond=None)[0] for c, y in zip(centred, target)])
+    elif n < d:
+        gram = centred @ centred.transpose(0, 2, 1) + config.alpha * np.eye(n)
+        coef = (centred.transpose(0, 2, 1) @ np.linalg.solve(gram, target[..., None]))[..., 0]
+    else:
+        gram = centred.transpose(0, 2, 1) @ centred + config.alpha * np.eye(d)
+        coef = np.linalg.solve(gram, (centred.transpose(0, 2, 1) @ target[..., None]))[..., 0]
+    if config.monotone:
+        coef = np.maximum(coef, 0.0)
+    coef = coef / scale[:, 0, :]
+    intercept = train_y.mean(axis=1) - (mean[:, 0, :] * coef).sum(axis=1)
+    return (test_x @ coef[..., None])[..., 0] + intercept[:, None]
+
+
+def _batched_spearman(values: np.ndarray, predictions: np.ndarray) -> np.ndarray:
+    """``spearman`` of each row pair of [S, m]: NaN below 2 policies, 0.0 where a side is constant."""
+    if values.shape[1] < 2:
+        return np.full(len(values), np.nan)
+
+    def ranks(x):  # average ranks, as ``average_ranks``
+        below, equal = x[:, None, :] < x[:, :, None], x[:, None, :] == x[:, :, None]
+        return 1.0 + below.sum(axis=2) + 0.5 * (equal.sum(axis=2) - 1)
+
+    a, b = ranks(values), ranks(predictions)
+    a, b = a - a.mean(axis=1, keepdims=True), b - b.mean(axis=1, keepdims=True)
+    denominator = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))
+    constant = (np.ptp(values, axis=1) == 0) | (np.ptp(predictions, axis=1) == 0)
+    rho = np.clip((a * b).sum(axis=1) / np.where(constant, 1.0, denominator), -1.0, 1.0)
+    return np.where(constant, 0.0, rho)
 
 
 def best_phi_cross_validate(

@@ -64,17 +64,25 @@ def test_average_ranks_and_spearman_equal_scipys():
             assert spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic, abs=1e-12)
 
 
-def test_inner_scores_are_the_cross_validation_summary_means_of_the_selection_criteria():
+@pytest.mark.parametrize("width, regression", [
+    (3, RegressionConfig()),                            # primal ridge
+    (40, RegressionConfig(alpha=10.0)),                 # dual ridge: more dimensions than policies
+    (3, RegressionConfig(standardize=True)),
+    (1, RegressionConfig(alpha=0.0, monotone=True)),    # an estimate's order (MONOTONE_LINE)
+    (2, RegressionConfig(alpha=0.0)),                   # least squares
+])
+def test_inner_scores_are_the_cross_validation_summary_means_of_the_selection_criteria(width, regression):
     rng = np.random.default_rng(5)
     values = np.r_[rng.normal(size=9), 0.0, 0.0]  # a tie: regret@1 averages over the tied top
-    representation = rng.normal(size=(11, 3))
+    representation = rng.normal(size=(11, width))
     representation[-1] = representation[-2]
+    if width == 1:
+        representation[:, 0] *= -1  # a slope clipped at 0 on some folds
     for folds, repeats in ((3, 4), (11, 1)):  # leave-one-out: Spearman is NaN on every fold
-        summary = cross_validate(representation, values, folds, repeats, 2).summary
-        scores = inner_scores(representation, values, cv_splits(11, folds, repeats, 2), RegressionConfig())
-        assert scores["nmae"] == summary["nmae"].mean and scores["regret_at_1"] == summary["regret_at_1"].mean
-        assert scores["spearman"] == summary["spearman"].mean or (np.isnan(scores["spearman"])
-                                                                  and np.isnan(summary["spearman"].mean))
+        summary = cross_validate(representation, values, folds, repeats, 2, regression).summary
+        scores = inner_scores(representation, values, cv_splits(11, folds, repeats, 2), regression)
+        for name in ("nmae", "regret_at_1", "spearman"):
+            assert scores[name] == pytest.approx(summary[name].mean, abs=1e-12, nan_ok=True), name
 
 
 def test_pearson_by_hand_with_constants_and_single_fold():
