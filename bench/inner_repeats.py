@@ -1,7 +1,7 @@
 """Answer rules and the inner CV's partitions, side by side on stored runs (evaluation only).
 
     .venv/bin/python bench/inner_repeats.py [--variants best-with-estimates:1 best-with-estimates:10]
-                                            [--settings pi2vec-store:assembly-v3 ...]
+                                            [--split inner|prefer] [--settings pi2vec-store:assembly-v3 ...]
 
 Reads each setting's newest completed run from its store (read-only: the Ψ, Actions, action MSE, FQE
 and measured returns the run left; nothing is trained) and runs the study once per variant
@@ -12,7 +12,9 @@ the figures: over the DECIDE settings, each variant's mean ρ − regret@1 and t
 is below the best baseline by more than its own interval; a later variant replaces the first if
 its criterion is higher (not lower, for the default variants: "A steadier pick") and it fails on
 no more settings ("Plain Actions and plain Ψ in the answer's pool": --variants
-best-with-estimates:10 best-of-all-with-estimates:10).
+best-with-estimates:10 best-of-all-with-estimates:10; "Keep the team's own estimate unless another
+candidate clearly beats it": --split prefer --variants best-of-all-with-estimates:10
+best-of-all-with-estimates:10:prefer).
 """
 
 from __future__ import annotations
@@ -37,6 +39,11 @@ DECIDE = ("pi2vec-store:assembly-v3", f"{CORNER3}:team-assembly-v3-corner3@corne
           f"{CORNER3}:team-button-press-v3-corner3@corner3")
 REPORT = (f"{CORNER3}:team-door-open-v3-corner3@corner3", f"{CORNER3}:team-drawer-open-v3-corner3@corner3",
           f"{CORNER3}:team-bin-picking-v3-corner3@corner3")
+# "Keep the team's own estimate unless another candidate clearly beats it" (--split prefer): decided on
+# two settings no earlier decision saw, reported on all six above.
+SPLITS = {"inner": (DECIDE, REPORT),
+          "prefer": ((f"{CORNER3}:team-window-open-v3-corner3@corner3", f"{CORNER3}:team-push-v3-corner3@corner3"),
+                     DECIDE + REPORT)}
 
 
 def load_setting(store: str, setting: str, answer: str):
@@ -96,34 +103,40 @@ def cell(result) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), help="answer:inner_repeats")
-    parser.add_argument("--settings", nargs="+", default=[*DECIDE, *REPORT], help="store:setting")
+    parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS),
+                        help="answer:inner_repeats[:prefer] (prefer: prefer_estimates)")
+    parser.add_argument("--split", choices=list(SPLITS), default="inner", help="which settings decide")
+    parser.add_argument("--settings", nargs="+", help="store:setting (default: the split's decide and report ones)")
     args = parser.parse_args()
-    variants = [(answer, int(inner)) for answer, _, inner in (v.partition(":") for v in args.variants)]
+    decide, report = SPLITS[args.split]
+    args.settings = args.settings or [*decide, *report]
+    variants = [(answer, int(inner), prefer == "prefer") for answer, inner, prefer in
+                (f"{v}::".split(":")[:3] for v in args.variants)]
     criteria: dict[int, list[float]] = {i: [] for i in range(len(variants))}
     failed: dict[int, dict[str, list[str]]] = {i: {} for i in range(len(variants))}
     print("| setting | role | answer | inner | Actions (tuned) | action MSE (no fit) | FQE | answer row | ranking picks "
           "| CPU-s |\n|---|---|---|---|---|---|---|---|---|---|")
     for spec in args.settings:
         store, _, setting = spec.partition(":")
-        role = "decide" if spec in DECIDE else "report"
-        for i, (answer, inner) in enumerate(variants):
+        role = "decide" if spec in decide else "report"
+        for i, (answer, inner, prefer) in enumerate(variants):
             loaded = load_setting(store, setting, answer)
             if loaded is None:
                 print(f"| {setting} | (no completed run in {store}) |")
                 break
             snapshot, outer = loaded
-            results, chosen, seconds = study_rows(snapshot, StudyConfig(**outer, answer=answer, inner_repeats=inner))
+            study = StudyConfig(**outer, answer=answer, inner_repeats=inner, prefer_estimates=prefer)
+            results, chosen, seconds = study_rows(snapshot, study)
             row = answer_row(answer, "gp")
             baselines = [cell(results[n]) if n in results else "n/a" for n in (ACTIONS, ACTION_MSE, FQE)]
-            print(f"| {setting} | {role} | {answer} | {inner} | {' | '.join(baselines)} | {cell(results[row])} | "
+            print(f"| {setting} | {role} | {answer}{' (prefer estimates)' if prefer else ''} | {inner} | {' | '.join(baselines)} | {cell(results[row])} | "
                   f"{chosen} | {seconds:.1f} |", flush=True)
             if role == "decide":
                 summary = results[row].summary
                 criteria[i].append(summary["spearman"].mean - summary["regret_at_1"].mean)
                 if below := failures(results, row):
                     failed[i][setting] = below
-    if any(len(c) < len(DECIDE) for c in criteria.values()):
+    if any(len(c) < len(decide) for c in criteria.values()):
         print("\ndecision: not every decide setting has run")
         return
     means = {i: float(np.mean(c)) for i, c in criteria.items()}

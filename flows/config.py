@@ -8,8 +8,8 @@
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
-    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, inner_repeats, fqe, offline,
-                  demonstrations
+    [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, inner_repeats,
+                  prefer_estimates, fqe, offline, demonstrations
     [selection]   budget, rule, beta, prior, level, neighbours, calibrate (intervals and `pi2vec next`)
 """
 
@@ -108,6 +108,7 @@ class EvaluationConfig:
     answer: str = StudyConfig.answer
     predictor: str = StudyConfig.predictor
     inner_repeats: int = StudyConfig.inner_repeats
+    prefer_estimates: bool = StudyConfig.prefer_estimates
     fqe: bool = True
     offline: bool = True
     demonstrations: tuple[int, ...] = ()
@@ -131,7 +132,7 @@ class EvaluationConfig:
     def study(self) -> StudyConfig:
         """The cross-validation and answer settings, as the method takes them."""
         return StudyConfig(self.folds, self.repeats, self.seed, self.alpha, self.answer, self.predictor,
-                           self.inner_repeats)
+                           self.inner_repeats, self.prefer_estimates)
 
     @property
     def canonical(self) -> dict:

@@ -393,9 +393,14 @@ def select_representation(
     repeats: int = 1,
     criterion: str = "regret_at_1",
     regressions: Mapping[str, RegressionConfig] | None = None,
+    prefer: tuple[str, ...] = (),
 ) -> str:
     """The candidate with the best K-fold ``criterion`` on these policies, over ``repeats`` shuffles;
     ``regressions``: name -> the regressor of that candidate, where it is not ``regression``.
+
+    ``prefer``: simpler candidates (Breiman's one-standard-error rule): when the best is not one of
+    them, the best of those whose mean inner regret@1 is within one standard error of the best's
+    (over its inner folds) is returned instead.
 
     criterion "regret_at_1": lowest regret@1 (ties: higher ρ, then name); "spearman": highest ρ
     (ties: lower regret@1, then name); "nmae": lowest NMAE (defined on folds of one policy too,
@@ -410,20 +415,25 @@ def select_representation(
     k = min(folds, len(values))
     if k < 2 or np.ptp(values) == 0:
         return names[0]
-    best_key, best_name = None, names[0]
     splits = cv_splits(len(values), k, repeats, seed)
+    keys, scores = {}, {}
     for name in names:
-        inner = inner_scores(representations[name], values, splits, (regressions or {}).get(name, regression))
+        scores[name] = inner = inner_scores(representations[name], values, splits,
+                                            (regressions or {}).get(name, regression))
         regret, rho = inner["regret_at_1"], -np.nan_to_num(inner["spearman"])
-        key = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret)}[criterion]
-        if best_key is None or key < best_key:
-            best_key, best_name = key, name
-    return best_name
+        keys[name] = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret)}[criterion]
+    best_name = min(names, key=lambda name: keys[name])  # the first of equal keys: by name
+    if best_name in prefer:
+        return best_name
+    limit = scores[best_name]["regret_at_1"] + np.nan_to_num(scores[best_name]["regret_at_1_se"])
+    close = [name for name in names if name in prefer and scores[name]["regret_at_1"] <= limit]
+    return min(close, key=lambda name: keys[name]) if close else best_name
 
 
 def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regression: RegressionConfig) -> dict[str, float]:
     """The selection's criteria, each a mean over the held-out folds of ``splits`` as ``cross_validate``'s
-    summary has it (NaN folds left out), without the other metrics and the intervals: every inner-CV
+    summary has it (NaN folds left out), and regret@1's standard error over the folds
+    ("regret_at_1_se"), without the other metrics and the intervals: every inner-CV
     choice runs this on each candidate for each outer fold, tens of thousands of fits a study. Splits
     of equal sizes are fitted and scored as one batch (``_batched_ridge``)."""
     value_range = _value_range(values)
@@ -445,6 +455,8 @@ def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regres
     for name, per_fold in scores.items():
         finite = per_fold[np.isfinite(per_fold)]
         means[name] = float(finite.mean()) if len(finite) else float("nan")
+    regret = scores["regret_at_1"]
+    means["regret_at_1_se"] = float(regret.std(ddof=1) / np.sqrt(len(regret))) if len(regret) > 1 else float("nan")
     return means
 
 
@@ -504,6 +516,7 @@ def best_phi_cross_validate(
     inner_repeats: int = 1,
     criterion: str = "regret_at_1",
     regressions: Mapping[str, RegressionConfig] | None = None,
+    prefer: tuple[str, ...] = (),
 ) -> CVResult:
     """BEST-φ: per outer fold, pick the representation with the best inner-CV ``criterion``.
 
@@ -514,7 +527,7 @@ def best_phi_cross_validate(
       representations: name -> [P, D_name], the candidates (e.g. one Ψ per encoder).
       values: [P] returns.
       inner_folds: folds of the inner cross-validation (capped by the training-set size).
-      inner_repeats, criterion, regressions: see ``select_representation``.
+      inner_repeats, criterion, regressions, prefer: see ``select_representation``.
 
     Returns:
       CVResult; ``chosen`` lists the representation used in each outer fold.
@@ -532,7 +545,7 @@ def best_phi_cross_validate(
     def predict_fold(train, test):
         name = select_representation(
             {n: r[train] for n, r in representations.items()}, values[train], inner_folds, seed, regression,
-            inner_repeats, criterion, regressions,
+            inner_repeats, criterion, regressions, prefer,
         )
         chosen.append(name)
         rep = representations[name]

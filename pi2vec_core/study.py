@@ -114,7 +114,9 @@ class PsiLabel:
 class StudyConfig:
     """Outer CV (folds, repeats, seed), the ridge's alpha, the answer rule (a key of ANSWERS) and
     its predictor (PREDICTORS); ``inner_repeats``: the shuffled partitions each inner-CV choice (the
-    answer's representation, the tuned baselines' ridge) averages over."""
+    answer's representation, the tuned baselines' ridge) averages over; ``prefer_estimates``: the
+    answer keeps an estimate's own order (ESTIMATE_ORDERS) within one standard error of the best
+    candidate's inner regret@1 (``select_representation``'s ``prefer``)."""
 
     folds: int = 3
     repeats: int = 10
@@ -123,6 +125,7 @@ class StudyConfig:
     answer: str = DEFAULT_ANSWER
     predictor: str = DEFAULT_PREDICTOR
     inner_repeats: int = DEFAULT_INNER_REPEATS
+    prefer_estimates: bool = False
 
     def __post_init__(self) -> None:
         check_answer(self.answer, self.predictor)
@@ -251,7 +254,8 @@ def run_study(
         elif len(pool) > 1:
             results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
                 pool, values, config.folds, config.repeats, config.seed, regression,
-                inner_repeats=config.inner_repeats, regressions=candidate_regressions(pool, config)))
+                inner_repeats=config.inner_repeats, regressions=candidate_regressions(pool, config),
+                prefer=preferred(pool, config)))
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
@@ -371,7 +375,13 @@ def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray],
     ``config.inner_repeats`` partitions (each candidate with its own regressor, ``candidate_regressions``)."""
     return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
                                  RegressionConfig(alpha=config.alpha), config.inner_repeats,
-                                 regressions=candidate_regressions(candidates, config))
+                                 regressions=candidate_regressions(candidates, config),
+                                 prefer=preferred(candidates, config))
+
+
+def preferred(candidates, config: StudyConfig) -> tuple[str, ...]:
+    """The candidates the pick keeps within one standard error: the estimates' orders, with prefer_estimates."""
+    return tuple(name for name in candidates if name in ESTIMATE_ORDERS) if config.prefer_estimates else ()
 
 
 def join_blocks(blocks: list[np.ndarray]) -> np.ndarray:

@@ -4,12 +4,12 @@ and the selection criterion."""
 import numpy as np
 import pytest
 
-from pi2vec_core.evaluation import cross_validate, select_representation
+from pi2vec_core.evaluation import RegressionConfig, cross_validate, cv_splits, inner_scores, select_representation
 from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
-from pi2vec_core.study import (ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel, StudyConfig, answer_pool,
-                               answer_row, join_blocks, rank_new_policies, ranking_representation, run_study,
-                               with_joined)
+from pi2vec_core.study import (ACTION_MSE_ORDER, ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel,
+                               StudyConfig, answer_pool, answer_row, join_blocks, preferred, rank_new_policies,
+                               ranking_representation, run_study, with_joined)
 from pi2vec_core.uncertainty import Evidence
 from storage.reports import answer_line, predictor_phrase
 
@@ -90,6 +90,28 @@ def test_selection_follows_the_criterion_of_the_inner_cross_validation():
     assert select_representation(candidates, values, 3, 0, repeats=2, criterion="regret_at_1") == by_regret
     with pytest.raises(ValueError, match="criterion=.mse."):
         select_representation(candidates, values, criterion="mse")
+
+
+def test_a_preferred_candidate_is_kept_within_one_standard_error_of_the_best():
+    rng = np.random.default_rng(5)
+    values = rng.normal(size=12)
+    candidates = {"fitted": values[:, None] + rng.normal(scale=0.6, size=(12, 1)),
+                  "estimate": values[:, None] + rng.normal(scale=0.9, size=(12, 1)),
+                  "noise": rng.normal(size=(12, 1))}
+    splits = cv_splits(12, 3, 10, 0)
+    scores = {n: inner_scores(r, values, splits, RegressionConfig()) for n, r in candidates.items()}
+    assert select_representation(candidates, values, 3, 0, repeats=10) == "fitted"
+    # the estimate is worse than the best, but within one standard error of it: kept
+    assert scores["fitted"]["regret_at_1"] < scores["estimate"]["regret_at_1"] <= (
+        scores["fitted"]["regret_at_1"] + scores["fitted"]["regret_at_1_se"])
+    assert select_representation(candidates, values, 3, 0, repeats=10, prefer=("estimate",)) == "estimate"
+    # a preferred candidate beyond one standard error is not
+    assert scores["noise"]["regret_at_1"] > scores["fitted"]["regret_at_1"] + scores["fitted"]["regret_at_1_se"]
+    assert select_representation(candidates, values, 3, 0, repeats=10, prefer=("noise",)) == "fitted"
+    # the study's switch: the estimates' orders, only when asked
+    pool = ("π2vec a", ACTION_MSE_ORDER, "FQE (its order)")
+    assert preferred(pool, StudyConfig(prefer_estimates=True)) == (ACTION_MSE_ORDER, "FQE (its order)")
+    assert preferred(pool, StudyConfig()) == () and EvaluationConfig(prefer_estimates=True).study.prefer_estimates
 
 
 def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representation():
