@@ -129,9 +129,8 @@ SMALL_RANKS = 32  # up to this many values, ranks by pairwise comparison (O(n²)
 def average_ranks(x: np.ndarray) -> np.ndarray:
     """Ranks 1..n, ties sharing their mean rank (scipy's rankdata "average", without its per-call overhead,
     which dominated the studies' inner cross-validation)."""
-    if len(x) <= SMALL_RANKS:  # a held-out fold: count the smaller and the equal values, in 4 array operations
-        below, equal = x[None, :] < x[:, None], x[None, :] == x[:, None]
-        return 1.0 + below.sum(axis=1) + 0.5 * (equal.sum(axis=1) - 1)
+    if len(x) <= SMALL_RANKS:  # a held-out fold
+        return pairwise_ranks(x)
     order = np.argsort(x, kind="mergesort")
     position = np.empty(len(x), dtype=np.intp)
     position[order] = np.arange(len(x))
@@ -140,6 +139,12 @@ def average_ranks(x: np.ndarray) -> np.ndarray:
     group = np.cumsum(starts)[position]
     bounds = np.r_[np.flatnonzero(starts), len(x)]
     return 0.5 * (bounds[group] + bounds[group - 1] + 1)
+
+
+def pairwise_ranks(x: np.ndarray) -> np.ndarray:
+    """``average_ranks`` along the last axis by counting the smaller and the equal values (O(n²) memory)."""
+    below, equal = x[..., None, :] < x[..., :, None], x[..., None, :] == x[..., :, None]
+    return 1.0 + below.sum(axis=-1) + 0.5 * (equal.sum(axis=-1) - 1)
 
 
 def pearson(values: np.ndarray, predictions: np.ndarray) -> float:
@@ -492,12 +497,7 @@ def _batched_spearman(values: np.ndarray, predictions: np.ndarray) -> np.ndarray
     """``spearman`` of each row pair of [S, m]: NaN below 2 policies, 0.0 where a side is constant."""
     if values.shape[1] < 2:
         return np.full(len(values), np.nan)
-
-    def ranks(x):  # average ranks, as ``average_ranks``
-        below, equal = x[:, None, :] < x[:, :, None], x[:, None, :] == x[:, :, None]
-        return 1.0 + below.sum(axis=2) + 0.5 * (equal.sum(axis=2) - 1)
-
-    a, b = ranks(values), ranks(predictions)
+    a, b = pairwise_ranks(values), pairwise_ranks(predictions)
     a, b = a - a.mean(axis=1, keepdims=True), b - b.mean(axis=1, keepdims=True)
     denominator = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))
     constant = (np.ptp(values, axis=1) == 0) | (np.ptp(predictions, axis=1) == 0)
