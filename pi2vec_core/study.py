@@ -68,6 +68,9 @@ DEFAULT_ANSWER, DEFAULT_PREDICTOR = "best-of-all-with-estimates", "gp"
 # Partitions each inner-CV choice averages over: with 8 training policies one partition's regret@1 is
 # a coin toss between candidates; 10 was decided by the rule written first ("A steadier pick").
 DEFAULT_INNER_REPEATS = 10
+# Keep the team's own estimate (an estimate's order) within one standard error of the best candidate:
+# decided on window-open and push @corner3 by the rule written first ("Keep the team's own estimate").
+DEFAULT_PREFER_ESTIMATES = True
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
@@ -125,7 +128,7 @@ class StudyConfig:
     answer: str = DEFAULT_ANSWER
     predictor: str = DEFAULT_PREDICTOR
     inner_repeats: int = DEFAULT_INNER_REPEATS
-    prefer_estimates: bool = False
+    prefer_estimates: bool = DEFAULT_PREFER_ESTIMATES
 
     def __post_init__(self) -> None:
         check_answer(self.answer, self.predictor)

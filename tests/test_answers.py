@@ -111,7 +111,8 @@ def test_a_preferred_candidate_is_kept_within_one_standard_error_of_the_best():
     # the study's switch: the estimates' orders, only when asked
     pool = ("π2vec a", ACTION_MSE_ORDER, "FQE (its order)")
     assert preferred(pool, StudyConfig(prefer_estimates=True)) == (ACTION_MSE_ORDER, "FQE (its order)")
-    assert preferred(pool, StudyConfig()) == () and EvaluationConfig(prefer_estimates=True).study.prefer_estimates
+    assert preferred(pool, StudyConfig(prefer_estimates=False)) == ()
+    assert not EvaluationConfig(prefer_estimates=False).study.prefer_estimates
 
 
 def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representation():
@@ -189,6 +190,7 @@ def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
     assert EvaluationConfig().study == StudyConfig()
     assert (StudyConfig().answer, StudyConfig().predictor) == ("best-of-all-with-estimates", "gp")  # docs/RESULTS.md
     assert StudyConfig().inner_repeats == 10  # "A steadier pick" in docs/RESULTS.md
+    assert StudyConfig().prefer_estimates  # "Keep the team's own estimate ..." in docs/RESULTS.md
     with pytest.raises(ValueError, match="inner_repeats=0"):
         StudyConfig(inner_repeats=0)
     with pytest.raises(ValueError, match="evaluation.inner_repeats=0"):
