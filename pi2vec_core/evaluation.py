@@ -423,6 +423,10 @@ def select_representation(
     splits = cv_splits(len(values), k, repeats, seed)
     keys, scores = {}, {}
     for name in names:
+        try:  # as cross_validate would: NaN scores would make any name the minimum
+            _check_training_set(representations[name], values, min_policies=2)
+        except ValueError as error:
+            raise ValueError(f"representation {name!r}: {error}") from None
         scores[name] = inner = inner_scores(representations[name], values, splits,
                                             (regressions or {}).get(name, regression))
         regret, rho = inner["regret_at_1"], -np.nan_to_num(inner["spearman"])

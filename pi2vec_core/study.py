@@ -247,8 +247,8 @@ def run_study(
     }
     if len(best_phi_candidates) > 1:
         candidates = {n: fitted[n] for n in best_phi_candidates}
-        results[BEST_PHI] = row("best-phi", candidates, lambda: best_phi_cross_validate(
-            candidates, values, config.folds, config.repeats, config.seed, regression))
+        results[BEST_PHI] = row("best-phi", candidates, lambda: best_phi_cross_validate(  # picks as the ranking does
+            candidates, values, config.folds, config.repeats, config.seed, regression, inner_repeats=config.inner_repeats))
     answer = answer_row(config.answer, config.predictor)
     if answer != BEST_PHI and answer_candidates:
         pool = {n: fitted[n] for n in answer_candidates}

@@ -95,6 +95,15 @@ def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> t
     return counts, means, pooled_episode_variance([np.asarray(v) for v in episodes.values()])
 
 
+# What a run recorded before a study field existed did: re-ranking it keeps that run's choices.
+STUDY_FIELDS_BEFORE = {"inner_repeats": 1, "prefer_estimates": False}
+
+
+def recorded_study(fields: dict) -> StudyConfig:
+    """The StudyConfig a run recorded (``runs.ranking_inputs``), with older runs' missing fields as they were then."""
+    return StudyConfig(**{**STUDY_FIELDS_BEFORE, **fields})
+
+
 def load_state(catalog: Catalog, run_id: str) -> SettingState:
     """The run's setting with the measurements on record now (raises ValueError if it cannot be re-ranked)."""
     rows = catalog.query("select task, ranking_inputs from runs where run_id = ?", [run_id])
@@ -104,7 +113,7 @@ def load_state(catalog: Catalog, run_id: str) -> SettingState:
     ids = inputs["policy_ids"]
     by_id = {p["policy_id"]: p for p in catalog.policies(ids) if p["task"] == task}
     policies = [by_id[i] for i in ids if i in by_id and by_id[i]["status"] == "ok"]
-    study = StudyConfig(**inputs["study"])
+    study = recorded_study(inputs["study"])
     snapshot = read_snapshot(catalog, task, inputs["catalog_key"], policies,
                              [PsiLabel.parse(key) for key in inputs["labels"]], study.answer, complete=False)
     return SettingState(run_id, snapshot, study, SelectionConfig(**inputs["selection"]))

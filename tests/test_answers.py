@@ -90,6 +90,9 @@ def test_selection_follows_the_criterion_of_the_inner_cross_validation():
     assert select_representation(candidates, values, 3, 0, repeats=2, criterion="regret_at_1") == by_regret
     with pytest.raises(ValueError, match="criterion=.mse."):
         select_representation(candidates, values, criterion="mse")
+    broken = {**candidates, "r0": np.where(np.arange(24).reshape(12, 2) == 3, np.nan, candidates["r0"])}
+    with pytest.raises(ValueError, match="representation 'r0'.*NaN"):
+        select_representation(broken, values, 3, 0)
 
 
 def test_a_preferred_candidate_is_kept_within_one_standard_error_of_the_best():

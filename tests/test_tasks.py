@@ -225,3 +225,13 @@ def test_evaluate_with_too_few_measured_policies_says_what_to_do(store, dataset)
     with pytest.raises(ValueError, match="cannot be split into 2 folds"):
         evaluate.fn(store, "run-x", "s", dataset, dataset.key, [{"policy_id": "a", "name": "a", "measured_return": 1.0}], {},
                     {"folds": 2, "repeats": 1, "seed": 0, "alpha": 1.0}, 0.99)
+
+
+def test_a_run_recorded_before_the_inner_cv_fields_is_re_ranked_as_it_was():
+    from pi2vec_core.study import StudyConfig
+    from tasks.ranking import recorded_study
+
+    before = {"folds": 3, "repeats": 10, "seed": 0, "alpha": 1.0, "answer": "best-joined", "predictor": "gp"}
+    old = recorded_study(before)  # ranking_inputs of a run from before 2026-12-23's fields
+    assert (old.inner_repeats, old.prefer_estimates, old.answer) == (1, False, "best-joined")
+    assert recorded_study(dataclasses.asdict(StudyConfig())) == StudyConfig()  # a run of today keeps today's
