@@ -20,7 +20,6 @@ best-of-all-with-estimates:10:prefer).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -30,7 +29,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pi2vec_core.study import (ACTION_MSE, ACTIONS, FQE, PsiLabel, StudyConfig, answer_row,  # noqa: E402
+from pi2vec_core.study import (ACTION_MSE, ACTIONS, FQE, StudyConfig, answer_row,  # noqa: E402
                                ranking_representation, run_study)
 
 DEFAULT_VARIANTS = ("best-with-estimates:1", "best-with-estimates:10")
@@ -49,20 +48,15 @@ SPLITS = {"inner": (DECIDE, REPORT),
 def load_setting(store: str, setting: str, answer: str):
     """The snapshot of the setting's newest completed run with its pool built for ``answer``, and its outer CV."""
     from storage.catalog import Catalog
-    from tasks.ranking import read_snapshot
+    from tasks.ranking import load_state
 
     catalog = Catalog.open_existing(Path(store))
     run_id = catalog.latest_run(setting)
     if run_id is None:
         return None
-    (inputs,), = catalog.query("select ranking_inputs from runs where run_id = ?", [run_id])
-    inputs = json.loads(inputs)
-    by_id = {p["policy_id"]: p for p in catalog.policies(inputs["policy_ids"]) if p["task"] == setting}
-    policies = [by_id[i] for i in inputs["policy_ids"] if i in by_id and by_id[i]["status"] == "ok"]
-    policies.sort(key=lambda p: (p["name"], p["policy_id"]))  # the evaluate task's order: its folds
-    snapshot = read_snapshot(catalog, setting, inputs["catalog_key"], policies,
-                             [PsiLabel.parse(key) for key in inputs["labels"]], answer, complete=False)
-    return snapshot, {k: v for k, v in inputs["study"].items() if k in ("folds", "repeats", "seed", "alpha")}
+    state = load_state(catalog, run_id, answer)
+    study = state.study
+    return state.snapshot, {"folds": study.folds, "repeats": study.repeats, "seed": study.seed, "alpha": study.alpha}
 
 
 def study_rows(snapshot, study: StudyConfig) -> tuple[dict, str, float]:
@@ -82,18 +76,22 @@ def mean_half(result, metric: str) -> tuple[float, float]:
 
 
 def failures(results: dict, answer: str) -> list[str]:
-    """Where the answer is below the best baseline by more than its own interval (as bench/team_study.py)."""
-    baselines = [results[n] for n in (ACTIONS, ACTION_MSE, FQE) if n in results]
-    rho, rho_half = mean_half(results[answer], "spearman")
-    regret, regret_half = mean_half(results[answer], "regret_at_1")
-    best_rho = max(b.summary["spearman"].mean for b in baselines)
-    best_regret = min(b.summary["regret_at_1"].mean for b in baselines)
-    out = []
-    if rho < best_rho - rho_half:
-        out.append(f"ρ {rho:.3f} < {best_rho:.3f}")
-    if regret > best_regret + regret_half:
-        out.append(f"regret@1 {regret:.3f} > {best_regret:.3f}")
-    return out
+    """Where the answer is below the best baseline by more than its own interval: bench/team_study.py's test."""
+    from team_study import below_baselines
+
+    rows = {name: {m: (s.mean, s.low, s.high) for m, s in results[name].summary.items()}
+            for name in (ACTIONS, ACTION_MSE, FQE, answer) if name in results}
+    rows = {f"{FQE} [ψ]" if name == FQE else name: row for name, row in rows.items()}
+    return below_baselines(rows, answer, "ψ")
+
+
+def print_picks(result) -> None:
+    """How often each representation was picked over the outer folds, and its held-out ρ / regret@1 there."""
+    for name in dict.fromkeys(result.chosen):
+        folds = [i for i, chosen in enumerate(result.chosen) if chosen == name]
+        print(f"    picked {name}: {len(folds)} of {len(result.chosen)} folds, ρ "
+              f"{np.nanmean(result.per_fold['spearman'][folds]):.3f} / regret@1 "
+              f"{np.mean(result.per_fold['regret_at_1'][folds]):.3f}")
 
 
 def cell(result) -> str:
@@ -106,6 +104,7 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS),
                         help="answer:inner_repeats[:prefer] (prefer: prefer_estimates)")
     parser.add_argument("--split", choices=list(SPLITS), default="inner", help="which settings decide")
+    parser.add_argument("--picks", action="store_true", help="print the answer's pick in the outer folds")
     parser.add_argument("--settings", nargs="+", help="store:setting (default: the split's decide and report ones)")
     args = parser.parse_args()
     decide, report = SPLITS[args.split]
@@ -131,6 +130,8 @@ def main() -> None:
             baselines = [cell(results[n]) if n in results else "n/a" for n in (ACTIONS, ACTION_MSE, FQE)]
             print(f"| {setting} | {role} | {answer}{' (prefer estimates)' if prefer else ''} | {inner} | {' | '.join(baselines)} | {cell(results[row])} | "
                   f"{chosen} | {seconds:.1f} |", flush=True)
+            if args.picks:
+                print_picks(results[row])
             if role == "decide":
                 summary = results[row].summary
                 criteria[i].append(summary["spearman"].mean - summary["regret_at_1"].mean)

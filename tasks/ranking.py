@@ -104,8 +104,9 @@ def recorded_study(fields: dict) -> StudyConfig:
     return StudyConfig(**{**STUDY_FIELDS_BEFORE, **fields})
 
 
-def load_state(catalog: Catalog, run_id: str) -> SettingState:
-    """The run's setting with the measurements on record now (raises ValueError if it cannot be re-ranked)."""
+def load_state(catalog: Catalog, run_id: str, answer: str | None = None) -> SettingState:
+    """The run's setting with the measurements on record now (raises ValueError if it cannot be re-ranked);
+    ``answer``: another answer rule's pool and config instead of the run's (bench/inner_repeats.py)."""
     rows = catalog.query("select task, ranking_inputs from runs where run_id = ?", [run_id])
     if not rows or rows[0][1] is None:
         raise ValueError(f"run {run_id} recorded no ranking inputs (a run of an older pi2vec): run `pi2vec run` again")
@@ -113,7 +114,7 @@ def load_state(catalog: Catalog, run_id: str) -> SettingState:
     ids = inputs["policy_ids"]
     by_id = {p["policy_id"]: p for p in catalog.policies(ids) if p["task"] == task}
     policies = [by_id[i] for i in ids if i in by_id and by_id[i]["status"] == "ok"]
-    study = recorded_study(inputs["study"])
+    study = recorded_study({**inputs["study"], **({"answer": answer} if answer else {})})
     snapshot = read_snapshot(catalog, task, inputs["catalog_key"], policies,
                              [PsiLabel.parse(key) for key in inputs["labels"]], study.answer, complete=False)
     return SettingState(run_id, snapshot, study, SelectionConfig(**inputs["selection"]))
