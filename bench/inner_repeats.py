@@ -14,7 +14,8 @@ its criterion is higher (not lower, for the default variants: "A steadier pick")
 no more settings ("Plain Actions and plain Ψ in the answer's pool": --variants
 best-with-estimates:10 best-of-all-with-estimates:10; "Keep the team's own estimate unless another
 candidate clearly beats it": --split prefer --variants best-of-all-with-estimates:10
-best-of-all-with-estimates:10:prefer).
+best-of-all-with-estimates:10:prefer; "Judge each candidate on all its training policies at once":
+--split pooled --variants best-of-all-with-estimates:10:prefer best-of-all-with-estimates:10:prefer:pooled).
 """
 
 from __future__ import annotations
@@ -42,7 +43,10 @@ REPORT = (f"{CORNER3}:team-door-open-v3-corner3@corner3", f"{CORNER3}:team-drawe
 # two settings no earlier decision saw, reported on all six above.
 SPLITS = {"inner": (DECIDE, REPORT),
           "prefer": ((f"{CORNER3}:team-window-open-v3-corner3@corner3", f"{CORNER3}:team-push-v3-corner3@corner3"),
-                     DECIDE + REPORT)}
+                     DECIDE + REPORT),
+          # "Judge each candidate on all its training policies at once": the five settings that decided before
+          "pooled": ((*DECIDE, f"{CORNER3}:team-window-open-v3-corner3@corner3", f"{CORNER3}:team-push-v3-corner3@corner3"),
+                     REPORT)}
 
 
 def load_setting(store: str, setting: str, answer: str):
@@ -102,15 +106,16 @@ def cell(result) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS),
-                        help="answer:inner_repeats[:prefer] (prefer: prefer_estimates)")
+                        help="answer:inner_repeats[:prefer[:criterion]] (prefer: prefer_estimates; criterion: "
+                             "inner_criterion, default regret_at_1)")
     parser.add_argument("--split", choices=list(SPLITS), default="inner", help="which settings decide")
     parser.add_argument("--picks", action="store_true", help="print the answer's pick in the outer folds")
     parser.add_argument("--settings", nargs="+", help="store:setting (default: the split's decide and report ones)")
     args = parser.parse_args()
     decide, report = SPLITS[args.split]
     args.settings = args.settings or [*decide, *report]
-    variants = [(answer, int(inner), prefer == "prefer") for answer, inner, prefer in
-                (f"{v}::".split(":")[:3] for v in args.variants)]
+    variants = [(answer, int(inner), prefer == "prefer", criterion or "regret_at_1")
+                for answer, inner, prefer, criterion in (f"{v}:::".split(":")[:4] for v in args.variants)]
     criteria: dict[int, list[float]] = {i: [] for i in range(len(variants))}
     failed: dict[int, dict[str, list[str]]] = {i: {} for i in range(len(variants))}
     print("| setting | role | answer | inner | Actions (tuned) | action MSE (no fit) | FQE | answer row | ranking picks "
@@ -118,17 +123,19 @@ def main() -> None:
     for spec in args.settings:
         store, _, setting = spec.partition(":")
         role = "decide" if spec in decide else "report"
-        for i, (answer, inner, prefer) in enumerate(variants):
+        for i, (answer, inner, prefer, criterion) in enumerate(variants):
             loaded = load_setting(store, setting, answer)
             if loaded is None:
                 print(f"| {setting} | (no completed run in {store}) |")
                 break
             snapshot, outer = loaded
-            study = StudyConfig(**outer, answer=answer, inner_repeats=inner, prefer_estimates=prefer)
+            study = StudyConfig(**outer, answer=answer, inner_repeats=inner, prefer_estimates=prefer,
+                                inner_criterion=criterion)
             results, chosen, seconds = study_rows(snapshot, study)
             row = answer_row(answer, "gp")
             baselines = [cell(results[n]) if n in results else "n/a" for n in (ACTIONS, ACTION_MSE, FQE)]
-            print(f"| {setting} | {role} | {answer}{' (prefer estimates)' if prefer else ''} | {inner} | {' | '.join(baselines)} | {cell(results[row])} | "
+            label = answer + (" (prefer estimates)" if prefer else "") + (f" ({criterion})" if criterion != "regret_at_1" else "")
+            print(f"| {setting} | {role} | {label} | {inner} | {' | '.join(baselines)} | {cell(results[row])} | "
                   f"{chosen} | {seconds:.1f} |", flush=True)
             if args.picks:
                 print_picks(results[row])

@@ -9,7 +9,7 @@
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
     [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, inner_repeats,
-                  prefer_estimates, fqe, offline, demonstrations
+                  prefer_estimates, inner_criterion, fqe, offline, demonstrations
     [selection]   budget, rule, beta, prior, level, neighbours, calibrate (intervals and `pi2vec next`)
 """
 
@@ -26,7 +26,7 @@ from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.baselines import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
-from pi2vec_core.study import StudyConfig, check_answer
+from pi2vec_core.study import INNER_CRITERIA, StudyConfig, check_answer
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
 
@@ -109,6 +109,7 @@ class EvaluationConfig:
     predictor: str = StudyConfig.predictor
     inner_repeats: int = StudyConfig.inner_repeats
     prefer_estimates: bool = StudyConfig.prefer_estimates
+    inner_criterion: str = StudyConfig.inner_criterion
     fqe: bool = True
     offline: bool = True
     demonstrations: tuple[int, ...] = ()
@@ -125,6 +126,8 @@ class EvaluationConfig:
         if self.alpha < 0:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
         check_answer(self.answer, self.predictor, "evaluation.")
+        if self.inner_criterion not in INNER_CRITERIA:
+            raise ValueError(f"evaluation.inner_criterion={self.inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
 
@@ -132,7 +135,7 @@ class EvaluationConfig:
     def study(self) -> StudyConfig:
         """The cross-validation and answer settings, as the method takes them."""
         return StudyConfig(self.folds, self.repeats, self.seed, self.alpha, self.answer, self.predictor,
-                           self.inner_repeats, self.prefer_estimates)
+                           self.inner_repeats, self.prefer_estimates, self.inner_criterion)
 
     @property
     def canonical(self) -> dict:

@@ -386,7 +386,7 @@ def score_predictions(
     return collect_folds(values, splits, folds, lambda train, test: predictions[test])
 
 
-SELECTION_CRITERIA = ("regret_at_1", "spearman", "nmae")
+SELECTION_CRITERIA = ("regret_at_1", "spearman", "nmae", "pooled")
 
 
 def select_representation(
@@ -409,8 +409,10 @@ def select_representation(
 
     criterion "regret_at_1": lowest regret@1 (ties: higher ρ, then name); "spearman": highest ρ
     (ties: lower regret@1, then name); "nmae": lowest NMAE (defined on folds of one policy too,
-    so ``folds`` may be the number of policies: leave-one-out). With too few policies or values
-    all equal there is nothing to compare: the first name wins.
+    so ``folds`` may be the number of policies: leave-one-out); "pooled": highest ρ − regret@1 of
+    each partition's held-out predictions of all the policies together (``inner_scores``), whose
+    standard error over the partitions is then the preference's margin. With too few policies or
+    values all equal there is nothing to compare: the first name wins.
     """
     if not representations:
         raise ValueError("representations is empty: there is nothing to select from")
@@ -428,24 +430,38 @@ def select_representation(
         except ValueError as error:
             raise ValueError(f"representation {name!r}: {error}") from None
         scores[name] = inner = inner_scores(representations[name], values, splits,
-                                            (regressions or {}).get(name, regression))
+                                            (regressions or {}).get(name, regression),
+                                            partition_size=k if criterion == "pooled" else None)
         regret, rho = inner["regret_at_1"], -np.nan_to_num(inner["spearman"])
-        keys[name] = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret)}[criterion]
+        keys[name] = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret),
+                      "pooled": (-inner.get("pooled", 0.0), regret, rho)}[criterion]
     best_name = min(names, key=lambda name: keys[name])  # the first of equal keys: by name
     if best_name in prefer:
         return best_name
-    limit = scores[best_name]["regret_at_1"] + np.nan_to_num(scores[best_name]["regret_at_1_se"])
-    close = [name for name in names if name in prefer and scores[name]["regret_at_1"] <= limit]
+    # Lower is better on the criterion's own scale: regret@1, or minus the pooled score.
+    score, margin = ("pooled", -1.0) if criterion == "pooled" else ("regret_at_1", 1.0)
+    limit = margin * scores[best_name][score] + np.nan_to_num(scores[best_name][f"{score}_se"])
+    close = [name for name in names if name in prefer and margin * scores[name][score] <= limit]
     return min(close, key=lambda name: keys[name]) if close else best_name
 
 
-def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regression: RegressionConfig) -> dict[str, float]:
+def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regression: RegressionConfig,
+                 partition_size: int | None = None) -> dict[str, float]:
     """The selection's criteria, each a mean over the held-out folds of ``splits`` as ``cross_validate``'s
     summary has it (NaN folds left out), and regret@1's standard error over the folds
     ("regret_at_1_se"), without the other metrics and the intervals: every inner-CV
     choice runs this on each candidate for each outer fold, tens of thousands of fits a study. Splits
-    of equal sizes are fitted and scored as one batch (``_batched_ridge``)."""
+    of equal sizes are fitted and scored as one batch (``_batched_ridge``).
+
+    ``partition_size``: when ``splits`` are whole partitions of that many folds each (``cv_splits``),
+    also "pooled": the mean over partitions of ρ − regret@1 of the partition's held-out predictions of
+    every policy together, and "pooled_se", its standard error over the partitions."""
     value_range = _value_range(values)
+    pooled = None
+    if partition_size is not None:
+        if len(splits) % partition_size:
+            raise ValueError(f"{len(splits)} splits are not whole partitions of {partition_size} folds")
+        pooled = np.full((len(splits) // partition_size, len(values)), np.nan)
     groups: dict[tuple[int, int], list[int]] = {}
     for i, (train, test) in enumerate(splits):
         groups.setdefault((len(train), len(test)), []).append(i)
@@ -460,12 +476,24 @@ def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regres
         best_picked = (held_out * top).sum(axis=1) / top.sum(axis=1)
         scores["regret_at_1"][members] = (held_out.max(axis=1) - best_picked) / value_range
         scores["spearman"][members] = _batched_spearman(held_out, predictions)
+        if pooled is not None:
+            pooled[np.asarray(members)[:, None] // partition_size, test] = predictions
     means = {}
     for name, per_fold in scores.items():
         finite = per_fold[np.isfinite(per_fold)]
         means[name] = float(finite.mean()) if len(finite) else float("nan")
     regret = scores["regret_at_1"]
     means["regret_at_1_se"] = float(regret.std(ddof=1) / np.sqrt(len(regret))) if len(regret) > 1 else float("nan")
+    if pooled is not None:
+        if np.isnan(pooled).any():
+            raise ValueError("the splits' held-out folds do not cover every policy once per partition")
+        every = np.broadcast_to(values, pooled.shape)
+        top = pooled == pooled.max(axis=1, keepdims=True)
+        regret_pooled = (values.max() - (every * top).sum(axis=1) / top.sum(axis=1)) / value_range
+        per_partition = _batched_spearman(every, pooled) - regret_pooled
+        means["pooled"] = float(per_partition.mean())
+        means["pooled_se"] = (float(per_partition.std(ddof=1) / np.sqrt(len(per_partition)))
+                              if len(per_partition) > 1 else float("nan"))
     return means
 
 

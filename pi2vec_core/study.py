@@ -71,6 +71,10 @@ DEFAULT_INNER_REPEATS = 10
 # Keep the team's own estimate (an estimate's order) within one standard error of the best candidate:
 # decided on window-open and push @corner3 by the rule written first ("Keep the team's own estimate").
 DEFAULT_PREFER_ESTIMATES = True
+# How the answer's inner CV scores a candidate: mean regret@1 over its held-out folds, or ρ − regret@1 of
+# each partition's held-out predictions of all the training policies at once ("pooled").
+INNER_CRITERIA = ("regret_at_1", "pooled")
+DEFAULT_INNER_CRITERION = "regret_at_1"
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
@@ -119,7 +123,8 @@ class StudyConfig:
     its predictor (PREDICTORS); ``inner_repeats``: the shuffled partitions each inner-CV choice (the
     answer's representation, the tuned baselines' ridge) averages over; ``prefer_estimates``: the
     answer keeps an estimate's own order (ESTIMATE_ORDERS) within one standard error of the best
-    candidate's inner regret@1 (``select_representation``'s ``prefer``)."""
+    candidate's inner regret@1 (``select_representation``'s ``prefer``); ``inner_criterion``: how the
+    answer's inner CV scores a candidate (INNER_CRITERIA; the tuned baselines keep NMAE)."""
 
     folds: int = 3
     repeats: int = 10
@@ -129,11 +134,14 @@ class StudyConfig:
     predictor: str = DEFAULT_PREDICTOR
     inner_repeats: int = DEFAULT_INNER_REPEATS
     prefer_estimates: bool = DEFAULT_PREFER_ESTIMATES
+    inner_criterion: str = DEFAULT_INNER_CRITERION
 
     def __post_init__(self) -> None:
         check_answer(self.answer, self.predictor)
         if self.inner_repeats < 1:
             raise ValueError(f"inner_repeats={self.inner_repeats}: must be at least 1")
+        if self.inner_criterion not in INNER_CRITERIA:
+            raise ValueError(f"inner_criterion={self.inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
 
 
 def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
@@ -248,7 +256,8 @@ def run_study(
     if len(best_phi_candidates) > 1:
         candidates = {n: fitted[n] for n in best_phi_candidates}
         results[BEST_PHI] = row("best-phi", candidates, lambda: best_phi_cross_validate(  # picks as the ranking does
-            candidates, values, config.folds, config.repeats, config.seed, regression, inner_repeats=config.inner_repeats))
+            candidates, values, config.folds, config.repeats, config.seed, regression, inner_repeats=config.inner_repeats,
+            criterion=config.inner_criterion))
     answer = answer_row(config.answer, config.predictor)
     if answer != BEST_PHI and answer_candidates:
         pool = {n: fitted[n] for n in answer_candidates}
@@ -257,8 +266,8 @@ def run_study(
         elif len(pool) > 1:
             results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
                 pool, values, config.folds, config.repeats, config.seed, regression,
-                inner_repeats=config.inner_repeats, regressions=candidate_regressions(pool, config),
-                prefer=preferred(pool, config)))
+                inner_repeats=config.inner_repeats, criterion=config.inner_criterion,
+                regressions=candidate_regressions(pool, config), prefer=preferred(pool, config)))
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
@@ -374,10 +383,10 @@ def rank_new_policies(
 
 def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray], candidates: tuple[str, ...],
                            config: StudyConfig) -> str:
-    """The candidate the ranking uses: the lowest inner-CV regret@1 on the measured policies, over
-    ``config.inner_repeats`` partitions (each candidate with its own regressor, ``candidate_regressions``)."""
+    """The candidate the ranking uses: the best inner-CV ``config.inner_criterion`` on the measured policies,
+    over ``config.inner_repeats`` partitions (each candidate with its own regressor, ``candidate_regressions``)."""
     return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
-                                 RegressionConfig(alpha=config.alpha), config.inner_repeats,
+                                 RegressionConfig(alpha=config.alpha), config.inner_repeats, config.inner_criterion,
                                  regressions=candidate_regressions(candidates, config),
                                  prefer=preferred(candidates, config))
 

@@ -118,6 +118,33 @@ def test_a_preferred_candidate_is_kept_within_one_standard_error_of_the_best():
     assert not EvaluationConfig(prefer_estimates=False).study.prefer_estimates
 
 
+def test_the_pooled_criterion_picks_the_best_pooled_score_and_keeps_an_estimate_within_its_standard_error():
+    rng = np.random.default_rng(5)
+    values = rng.normal(size=9)
+    candidates = {f"r{k}": values[:, None] + rng.normal(scale=2.0, size=(9, 2)) for k in range(8)}
+    splits = cv_splits(9, 3, 10, 0)
+    scores = {n: inner_scores(r, values, splits, RegressionConfig(), partition_size=3) for n, r in candidates.items()}
+    by_pooled = max(scores, key=lambda n: (scores[n]["pooled"], -scores[n]["regret_at_1"]))
+    by_regret = min(scores, key=lambda n: (scores[n]["regret_at_1"], -scores[n]["spearman"], n))
+    assert by_pooled != by_regret  # this draw tells the two criteria apart
+    assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled") == by_pooled
+    config = StudyConfig(folds=3, inner_repeats=10, predictor="ridge", inner_criterion="pooled", prefer_estimates=False)
+    assert ranking_representation(values, candidates, tuple(candidates), config) == by_pooled
+    # the preference's margin is the pooled score's standard error over the partitions
+    best = scores[by_pooled]
+    within = [n for n in scores if n != by_pooled and scores[n]["pooled"] >= best["pooled"] - best["pooled_se"]]
+    beyond = [n for n in scores if scores[n]["pooled"] < best["pooled"] - best["pooled_se"]]
+    assert within and beyond
+    assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled", prefer=(within[0],)) == within[0]
+    assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled", prefer=(beyond[0],)) == by_pooled
+    assert StudyConfig().inner_criterion == "regret_at_1"
+    with pytest.raises(ValueError, match="inner_criterion='mse'"):
+        StudyConfig(inner_criterion="mse")
+    with pytest.raises(ValueError, match="evaluation.inner_criterion='mse'"):
+        EvaluationConfig(inner_criterion="mse")
+    assert EvaluationConfig(inner_criterion="pooled").study.inner_criterion == "pooled"
+
+
 def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representation():
     # returns depend on the actions only: Actions and state ⊕ Actions rank, the Ψ alone does not
     rng = np.random.default_rng(3)

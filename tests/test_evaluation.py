@@ -85,6 +85,28 @@ def test_inner_scores_are_the_cross_validation_summary_means_of_the_selection_cr
             assert scores[name] == pytest.approx(summary[name].mean, abs=1e-12, nan_ok=True), name
 
 
+@pytest.mark.parametrize("regression", [RegressionConfig(), RegressionConfig(alpha=0.0, monotone=True)])
+def test_pooled_inner_score_scores_each_partitions_held_out_predictions_of_every_policy_together(regression):
+    rng = np.random.default_rng(9)
+    values = np.r_[rng.normal(size=10), 2.5, 2.5]  # a tie at the top: regret@1 averages over the tied picks
+    representation = values[:, None] + rng.normal(scale=1.0, size=(12, 1))
+    folds, repeats = 3, 4
+    splits = cv_splits(12, folds, repeats, 1)
+    scores = inner_scores(representation, values, splits, regression, partition_size=folds)
+    per_partition = []
+    for r in range(repeats):  # by hand: one fit per fold, its held-out predictions put back in place
+        pooled = np.empty(12)
+        for train, test in splits[r * folds:(r + 1) * folds]:
+            pooled[test] = fit_regressor(representation[train], values[train], regression).predict(representation[test])
+        picked = values[pooled == pooled.max()].mean()
+        per_partition.append(spearman(values, pooled) - (values.max() - picked) / np.ptp(values))
+    assert scores["pooled"] == pytest.approx(np.mean(per_partition), abs=1e-12)
+    assert scores["pooled_se"] == pytest.approx(np.std(per_partition, ddof=1) / np.sqrt(repeats), abs=1e-12)
+    assert "pooled" not in inner_scores(representation, values, splits, regression)  # only when asked
+    with pytest.raises(ValueError, match="not whole partitions of 5 folds"):
+        inner_scores(representation, values, splits, regression, partition_size=5)
+
+
 def test_pearson_by_hand_with_constants_and_single_fold():
     values = np.array([1.0, 2.0, 3.0])
     assert pearson(values, 2 * values + 7) == pytest.approx(1.0)
