@@ -71,10 +71,11 @@ DEFAULT_INNER_REPEATS = 10
 # Keep the team's own estimate (an estimate's order) within one standard error of the best candidate:
 # decided on window-open and push @corner3 by the rule written first ("Keep the team's own estimate").
 DEFAULT_PREFER_ESTIMATES = True
-# How the answer's inner CV scores a candidate: mean regret@1 over its held-out folds, or ρ − regret@1 of
-# each partition's held-out predictions of all the training policies at once ("pooled").
+# How the answer's inner CV scores a candidate: mean regret@1 over its held-out folds of 2-3 policies, or
+# ρ − regret@1 of each partition's held-out predictions of all the training policies at once ("pooled",
+# decided on the five earlier decide settings by the rule written first: "Judge each candidate on all ...").
 INNER_CRITERIA = ("regret_at_1", "pooled")
-DEFAULT_INNER_CRITERION = "regret_at_1"
+DEFAULT_INNER_CRITERION = "pooled"
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.

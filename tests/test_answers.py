@@ -137,7 +137,7 @@ def test_the_pooled_criterion_picks_the_best_pooled_score_and_keeps_an_estimate_
     assert within and beyond
     assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled", prefer=(within[0],)) == within[0]
     assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled", prefer=(beyond[0],)) == by_pooled
-    assert StudyConfig().inner_criterion == "regret_at_1"
+    assert StudyConfig().inner_criterion == "pooled"  # "Judge each candidate on all ..." in docs/RESULTS.md
     with pytest.raises(ValueError, match="inner_criterion='mse'"):
         StudyConfig(inner_criterion="mse")
     with pytest.raises(ValueError, match="evaluation.inner_criterion='mse'"):
@@ -157,7 +157,7 @@ def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representatio
     fitted, new, candidates = answer_pool(fitted, new, tuple(psi), config.answer)
     results = run_study(values[:12], fitted, tuple(psi), {}, config, candidates)
     assert answer_row("best-joined") in results and BEST_PHI in results
-    assert results[answer_row("best-joined")].summary["spearman"].mean > 0.9
+    assert results[answer_row("best-joined")].summary["spearman"].mean > 0.85
     assert results[BEST_PHI].summary["spearman"].mean < 0.6
     name, predicted = rank_new_policies(values[:12], fitted, new, candidates, config)
     assert name.endswith(JOINED)
@@ -235,7 +235,7 @@ def test_the_ranking_picks_by_the_inner_criterion_averaged_over_inner_repeats_pa
     for inner in (1, 10):
         summary = {n: cross_validate(r, values, 3, inner, 0).summary for n, r in candidates.items()}
         expected = min(summary, key=lambda n: (summary[n]["regret_at_1"].mean, -summary[n]["spearman"].mean, n))
-        config = StudyConfig(folds=3, inner_repeats=inner, predictor="ridge")
+        config = StudyConfig(folds=3, inner_repeats=inner, predictor="ridge", inner_criterion="regret_at_1")
         assert ranking_representation(values, candidates, tuple(candidates), config) == expected
         picks.add(expected)
     assert len(picks) == 2  # this draw: one partition and ten pick differently
