@@ -46,7 +46,9 @@ SPLITS = {"inner": (DECIDE, REPORT),
                      DECIDE + REPORT),
           # "Judge each candidate on all its training policies at once": the five settings that decided before
           "pooled": ((*DECIDE, f"{CORNER3}:team-window-open-v3-corner3@corner3", f"{CORNER3}:team-push-v3-corner3@corner3"),
-                     REPORT)}
+                     REPORT),
+          # "The defaults on two settings no decision saw": report only
+          "fresh": ((), (f"{CORNER3}:team-handle-press-v3-corner3@corner3", f"{CORNER3}:team-plate-slide-v3-corner3@corner3"))}
 
 
 def load_setting(store: str, setting: str, answer: str):
@@ -144,6 +146,9 @@ def main() -> None:
                 criteria[i].append(summary["spearman"].mean - summary["regret_at_1"].mean)
                 if below := failures(results, row):
                     failed[i][setting] = below
+    if not decide:
+        print("\nreport only: this split decides nothing")
+        return
     if any(len(c) < len(decide) for c in criteria.values()):
         print("\ndecision: not every decide setting has run")
         return
