@@ -166,6 +166,31 @@ def prefect_server(tmp_path_factory):
         stop(process)
 
 
+TINY_CONFIG = Path(__file__).resolve().parent / "configs" / "tiny.toml"
+
+
+@pytest.fixture(scope="session")
+def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
+    """One tiny `pi2vec run` in a fresh process against the session's server, into a store whose parent
+    folders do not exist yet and whose path has a space: (store, exit code, log). Shared by the tests
+    that only need a finished store (test_reliability, test_operations); they copy it before changing it."""
+    workdir = tmp_path_factory.mktemp("finished-run")
+    store = workdir / "new" / "nested store"
+    env = {**os.environ, "PREFECT_HOME": str(workdir / ".prefect"), "PREFECT_API_URL": prefect_server.url}
+    result = subprocess.run(
+        [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(TINY_CONFIG), "--store", str(store),
+         "--reports", str(workdir / "reports")],
+        cwd=TINY_CONFIG.parents[2], env=env, capture_output=True, text=True, timeout=600,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as a terminal starts it
+    return store, result.returncode, result.stdout + result.stderr
+
+
+def finished_store(finished_run) -> Path:
+    store, code, log = finished_run
+    assert code == 0, log[-3000:]
+    return store
+
+
 @pytest.fixture(scope="module")
 def prefect_api(prefect_server):
     """In-process flows of a module run against the session's server."""

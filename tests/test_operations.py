@@ -4,6 +4,7 @@ checkpoint watcher, a schedule, and a Dask LocalCluster. Each test stops what it
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,7 +20,7 @@ from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterNam
 from deploy.resident import run_due
 from deploy.server import free_port, stop, wait_for
 from flows.pipeline import pipeline
-from conftest import save_checkpoint
+from conftest import finished_store, save_checkpoint
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,12 +71,11 @@ def test_the_resident_evaluator_runs_due_flow_runs_in_its_own_process_and_surviv
     assert (tmp_path / "good").read_text() == (tmp_path / "bad").read_text() == str(os.getpid())
 
 
-def test_server_serve_watch_trigger_and_schedule(server, tmp_path):
+def test_server_serve_watch_trigger_and_schedule(server, tmp_path, finished_run):
     url, env = server
     store, watched = tmp_path / "store", tmp_path / "landing"
     watched.mkdir()
-    warm = cli(env, "run", "--config", str(TINY), "--store", str(store), "--reports", str(tmp_path / "reports"))
-    assert warm.returncode == 0, warm.stderr[-3000:]
+    shutil.copytree(finished_store(finished_run), store)  # a store that has run TINY (a moved store: all hits)
 
     serving = subprocess.Popen(
         [sys.executable, "-m", "pi2vec_cli", "serve", "--config", str(TINY), "--store", str(store),
@@ -146,11 +146,12 @@ def dask_cluster(env: dict, workers: int, log_directory: Path):
     return address, processes
 
 
-def test_a_dask_cluster_of_separate_processes_gives_the_same_psi_as_threads(server, tmp_path):
+def test_a_dask_cluster_of_separate_processes_gives_the_same_psi_and_metrics_as_a_local_run(server, tmp_path,
+                                                                                          finished_run):
     from distributed import Client
 
     url, env = server
-    threads = pipeline(config_path=str(TINY), store=str(tmp_path / "threads"), reports_root=str(tmp_path / "r1"))
+    local = finished_store(finished_run)  # the same config run by `pi2vec run` on this machine's cores
     address, processes = dask_cluster(env, 2, tmp_path)
     try:
         with Client(address, timeout=120) as client:
@@ -168,12 +169,18 @@ def test_a_dask_cluster_of_separate_processes_gives_the_same_psi_as_threads(serv
     assert all("Starting Worker" in log for log in logs)
     assert all("Task run 'train-psi" in log for log in logs)  # both workers trained ψ
 
-    def vectors(store):
-        rows = Catalog(store).query("select policy_id, encoder, variant, vector from psi order by all")
+    def vectors(store):  # keyed by name: torch.jit.save stamps each file with a fresh serialization id
+        rows = Catalog(store).query(
+            "select p.name, s.encoder, s.variant, s.vector from psi s join policies p using (policy_id) order by all")
         return {(p, e, v): np.array(vec) for p, e, v, vec in rows}
 
-    a, b = vectors(tmp_path / "threads"), vectors(tmp_path / "dask")
+    def metrics(store):
+        catalog = Catalog(store)
+        return catalog.query("select representation, metric, mean, ci_low, ci_high, folds from metrics "
+                             "where run_id = ? order by all", [catalog.latest_run()])
+
+    a, b = vectors(local), vectors(tmp_path / "dask")
     assert a.keys() == b.keys() and len(a) == 20
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
-    assert threads["evaluation"]["rows"] == dask["evaluation"]["rows"]
+    assert metrics(local) == metrics(tmp_path / "dask") and len(metrics(local)) > 20

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import SharedServer, no_server_outlives, with_migrated_database
+from conftest import SharedServer, finished_store, no_server_outlives, with_migrated_database
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,22 +103,6 @@ def slow_config(tmp_path: Path, **replacements: str) -> Path:
     path = tmp_path / "config.toml"
     path.write_text(text)
     return path
-
-
-@pytest.fixture(scope="module")
-def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
-    """One tiny `pi2vec run` in a fresh process, into a store whose parent folders do not exist yet and
-    whose path has a space: (store, exit code, log). Tests that need a finished store copy it first."""
-    workdir = tmp_path_factory.mktemp("finished-run")
-    store = workdir / "new" / "nested store"
-    code, log = run(store, workdir=workdir, server=prefect_server)
-    return store, code, log
-
-
-def finished_store(finished_run) -> Path:
-    store, code, log = finished_run
-    assert code == 0, log[-3000:]
-    return store
 
 
 def copy_of(finished_run, tmp_path: Path) -> Path:
