@@ -166,7 +166,7 @@ def test_same_config_gives_bit_identical_psi_in_fresh_processes(tmp_path, prefec
     assert len(one) == BRANCHES and one == two
 
 
-def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path, prefect_server):
+def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path, prefect_server, finished_run):
     class Net(torch.nn.Module):
         def __init__(self, inputs=39, outputs=4, fill=None):
             super().__init__()
@@ -190,7 +190,7 @@ def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path, prefect_server):
     config = tmp_path / "config.toml"
     listed = ", ".join(f'"{p}"' for p in sorted(folder.iterdir()))
     config.write_text(f"checkpoints = [{listed}]\n" + TINY.read_text())  # top level: before any table
-    store = tmp_path / "store"
+    store = copy_of(finished_run, tmp_path)  # the zoo's branches are cache hits; good.pt's trains beside the failures
     code, log = run(store, config, server=prefect_server)
     assert code == 0, log[-3000:]
     failed = dict(Catalog(store).query("select name, error from policies where status = 'failed'"))
@@ -200,6 +200,7 @@ def test_bad_checkpoints_fail_alone_and_are_reported(tmp_path, prefect_server):
     report = next((tmp_path / "reports-store").glob("*/report.md")).read_text()
     assert all(name in report for name in failed)
     assert Catalog(store).query("select count(*) from predictions where not measured")[0][0] == 1  # good.pt ranked
+    assert latest_states(store)["train-psi"] == {"Cached": BRANCHES, "Completed": 4}
 
 
 def test_missing_encoder_weights_fail_that_encoder_only(tmp_path, prefect_server):
