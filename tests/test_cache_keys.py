@@ -85,21 +85,22 @@ def project(tmp_path_factory) -> Path:
     return copy
 
 
-def run_python(project: Path, code: str, env: dict | None = None) -> str:
-    done = subprocess.run([sys.executable, "-c", code], cwd=project, capture_output=True, text=True, timeout=300,
-                          env={**(env or os.environ), "PYTHONPATH": str(project)})
-    assert done.returncode == 0, done.stderr[-3000:]
-    return done.stdout
-
-
-def digests(project: Path) -> dict[str, str]:
-    code = ("import json, tasks, tasks.data as d, tasks.features as f, tasks.policy as p\n"
-            f"assert tasks.__file__.startswith({str(project)!r}), tasks.__file__\n"
-            "from tasks.code_digest import code_digest\n"
-            f"names = {TASKS!r}\n"
-            "mods = [p, d, f]\n"
-            "print(json.dumps({n: code_digest(next(getattr(m, n) for m in mods if hasattr(m, n))) for n in names}))\n")
-    return json.loads(run_python(project, code).strip().splitlines()[-1])
+def digests(*projects: Path) -> list[dict[str, str]]:
+    """Each project's task digests, each from a fresh interpreter; the interpreters run side by side."""
+    def code(project):
+        return ("import json, tasks, tasks.data as d, tasks.features as f, tasks.policy as p\n"
+                f"assert tasks.__file__.startswith({str(project)!r}), tasks.__file__\n"
+                "from tasks.code_digest import code_digest\n"
+                f"names = {TASKS!r}\n"
+                "mods = [p, d, f]\n"
+                "print(json.dumps({n: code_digest(next(getattr(m, n) for m in mods if hasattr(m, n))) for n in names}))\n")
+    running = [subprocess.Popen([sys.executable, "-c", code(project)], cwd=project, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(project)})
+               for project in projects]
+    outputs = [process.communicate(timeout=300) for process in running]
+    for process, (_, stderr) in zip(running, outputs):
+        assert process.returncode == 0, stderr[-3000:]
+    return [json.loads(stdout.strip().splitlines()[-1]) for stdout, _ in outputs]
 
 
 def edit(path: Path, old: str, new: str) -> None:
@@ -109,19 +110,24 @@ def edit(path: Path, old: str, new: str) -> None:
 
 
 def test_a_comment_changes_no_key_and_code_changes_only_their_dependants(tmp_path, project):
-    copy = tmp_path / "digests"
-    shutil.copytree(project, copy)
-    before = digests(copy)
-    envs, successor = copy / "pi2vec_domains" / "metaworld" / "envs.py", copy / "pi2vec_core" / "successor.py"
-    edit(envs, "from __future__ import annotations\n", "from __future__ import annotations\n# a comment\n")
-    edit(successor, "from __future__ import annotations\n", "from __future__ import annotations\n\n\n# reformatted\n")
-    assert digests(copy) == before
-    envs.write_text(envs.read_text() + "\n\ndef _added_to_the_domain():\n    return 1\n")
-    after_envs = digests(copy)
+    # four copies, each one edit further than the one before: comments, then the domain, then the trainer
+    copies = [tmp_path / name for name in ("before", "comments", "domain", "trainer")]
+    shutil.copytree(project, copies[0])
+    for previous, copy in zip(copies, copies[1:]):
+        shutil.copytree(previous, copy)
+        envs, successor = copy / "pi2vec_domains" / "metaworld" / "envs.py", copy / "pi2vec_core" / "successor.py"
+        if copy.name == "comments":
+            edit(envs, "from __future__ import annotations\n", "from __future__ import annotations\n# a comment\n")
+            edit(successor, "from __future__ import annotations\n",
+                 "from __future__ import annotations\n\n\n# reformatted\n")
+        elif copy.name == "domain":
+            envs.write_text(envs.read_text() + "\n\ndef _added_to_the_domain():\n    return 1\n")
+        else:
+            successor.write_text(successor.read_text() + "\n\ndef _added_to_the_trainer():\n    return 1\n")
+    before, commented, after_envs, after_successor = digests(*copies)
+    assert commented == before
     changed = {name for name in TASKS if after_envs[name] != before[name]}
     assert changed == {"act", "collect_dataset", "build_zoo", "measure_return"}
-    successor.write_text(successor.read_text() + "\n\ndef _added_to_the_trainer():\n    return 1\n")
-    after_successor = digests(copy)
     assert {name for name in TASKS if after_successor[name] != after_envs[name]} == {"train_psi", "train_fqe"}
 
 
