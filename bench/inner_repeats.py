@@ -120,6 +120,7 @@ def main() -> None:
                 for answer, inner, prefer, criterion in (f"{v}:::".split(":")[:4] for v in args.variants)]
     criteria: dict[int, list[float]] = {i: [] for i in range(len(variants))}
     failed: dict[int, dict[str, list[str]]] = {i: {} for i in range(len(variants))}
+    reported: dict[int, dict[str, list[str]]] = {i: {} for i in range(len(variants))}
     print("| setting | role | answer | inner | Actions (tuned) | action MSE (no fit) | FQE | answer row | ranking picks "
           "| CPU-s |\n|---|---|---|---|---|---|---|---|---|---|")
     for spec in args.settings:
@@ -146,6 +147,11 @@ def main() -> None:
                 criteria[i].append(summary["spearman"].mean - summary["regret_at_1"].mean)
                 if below := failures(results, row):
                     failed[i][setting] = below
+            else:
+                reported[i][setting] = failures(results, row)
+    print("\nreport settings (decide nothing): where below a baseline beyond its interval")
+    for i, name in enumerate(args.variants):
+        print(f"  {name}: {({s: b for s, b in reported[i].items() if b}) or 'none'}")
     if not decide:
         print("\nreport only: this split decides nothing")
         return
