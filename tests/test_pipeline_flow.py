@@ -15,6 +15,7 @@ import pytest
 
 from flows.pipeline import pipeline
 from pi2vec_core.evaluation import METRICS
+from pi2vec_core.study import ESTIMATE_ORDERS
 from conftest import flat, save_checkpoint
 from storage.catalog import Catalog
 from tasks.result_records import checked_record
@@ -220,7 +221,8 @@ def test_cli_measure_records_episodes_reranks_without_training_and_the_next_run_
     assert "on-the-robot" in [r["name"] for r in added["evaluation"]["ranking"]]
     ranked = runner.invoke(app, ["rank", "--store", str(store)])
     assert ranked.exit_code == 0, ranked.output
-    assert "on-the-robot" in ranked.output and "GP " in ranked.output and "near: " in ranked.output
+    interval = "line " if added["evaluation"]["ranked_with"] in ESTIMATE_ORDERS else "GP "  # whose interval it shows
+    assert "on-the-robot" in ranked.output and interval in ranked.output and "near: " in ranked.output
 
     catalog = Catalog(store)
     (psi_before,), = catalog.query("select count(*) from psi")
