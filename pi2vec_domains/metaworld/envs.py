@@ -7,10 +7,6 @@ Facts this relies on (Metaworld 3.1.1, checked on our machines; see DESIGN.md):
 - The default scene (shadows, reflections, 4x multisampling) renders at about 8 frames/s on
   the CPU; with those off it is 7-10x faster. ``mujoco.Renderer`` makes its GL context current
   on every render, so several envs in one process do not get blank frames.
-
-Metaworld and MuJoCo are imported when an env, a renderer or an expert is first made (about 0.7 s
-that a command that only validates a config or ranks from the store does not pay); the GL
-backend is chosen when this module is imported, before either.
 """
 
 from __future__ import annotations
@@ -64,35 +60,20 @@ try:
 except ImportError:
     pass
 
-# Metaworld 3.1's v3 tasks (tests/test_metaworld_env.py checks them against metaworld.env_dict): a name
-# among them is valid without importing Metaworld; any other name is checked by Metaworld itself.
-V3_TASKS = frozenset((
-    "assembly-v3", "basketball-v3", "bin-picking-v3", "box-close-v3", "button-press-topdown-v3",
-    "button-press-topdown-wall-v3", "button-press-v3", "button-press-wall-v3", "coffee-button-v3", "coffee-pull-v3",
-    "coffee-push-v3", "dial-turn-v3", "disassemble-v3", "door-close-v3", "door-lock-v3", "door-open-v3",
-    "door-unlock-v3", "drawer-close-v3", "drawer-open-v3", "faucet-close-v3", "faucet-open-v3", "hammer-v3",
-    "hand-insert-v3", "handle-press-side-v3", "handle-press-v3", "handle-pull-side-v3", "handle-pull-v3",
-    "lever-pull-v3", "peg-insert-side-v3", "peg-unplug-side-v3", "pick-out-of-hole-v3", "pick-place-v3",
-    "pick-place-wall-v3", "plate-slide-back-side-v3", "plate-slide-back-v3", "plate-slide-side-v3", "plate-slide-v3",
-    "push-back-v3", "push-v3", "push-wall-v3", "reach-v3", "reach-wall-v3", "shelf-place-v3", "soccer-v3",
-    "stick-pull-v3", "stick-push-v3", "sweep-into-v3", "sweep-v3", "window-close-v3", "window-open-v3",
-))
+import metaworld  # noqa: E402  (after the GL backend is chosen)
+import mujoco  # noqa: E402
+from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
 
 
 def task_names() -> tuple[str, ...]:
     """Every Metaworld v3 task name, e.g. 'assembly-v3'."""
-    import metaworld
-
     return tuple(sorted(metaworld.env_dict.ALL_V3_ENVIRONMENTS))
 
 
 def check_task(task: str) -> str:
-    if task in V3_TASKS:
-        return task
-    names = task_names()
-    if task not in names:
-        close = [t for t in names if task.split("-v")[0] in t][:5]
-        raise ValueError(f"unknown Metaworld task {task!r}: use a v3 name such as {close or list(names[:3])}")
+    if task not in metaworld.env_dict.ALL_V3_ENVIRONMENTS:
+        close = [t for t in task_names() if task.split("-v")[0] in t][:5]
+        raise ValueError(f"unknown Metaworld task {task!r}: use a v3 name such as {close or list(task_names()[:3])}")
     return task
 
 
@@ -140,8 +121,6 @@ class MultiViewRenderer:
             raise ValueError(f"unknown camera(s) {unknown}: this model has {known}")
         if fast:
             model.vis.quality.offsamples = 0  # must be set before the GL context is made
-        import mujoco
-
         try:
             self._renderer = mujoco.Renderer(model, resolution, resolution)
         except Exception as error:
@@ -173,8 +152,6 @@ _BENCHMARK_LOCK = threading.Lock()
 @functools.cache
 def _single_task_benchmark(task: str):
     # MT1 draws its goals from numpy's global RNG: not thread-safe, so build each once, locked.
-    import metaworld
-
     with _BENCHMARK_LOCK:
         return metaworld.MT1(task, seed=0)
 
@@ -222,8 +199,6 @@ class MetaworldEnv:
 
 def scripted_expert(task: str):
     """Metaworld's deterministic scripted expert for ``task`` (``get_action(obs) -> [4]``)."""
-    from metaworld.policies import ENV_POLICY_MAP
-
     return ENV_POLICY_MAP[check_task(task)]()
 
 
