@@ -1,7 +1,7 @@
 """Answer rules and the inner CV's partitions, side by side on stored runs (evaluation only).
 
     .venv/bin/python bench/inner_repeats.py [--variants best-with-estimates:1 best-with-estimates:10]
-                                            [--split inner|prefer] [--settings pi2vec-store:assembly-v3 ...]
+                                            [--split inner|prefer|pooled|fresh] [--settings pi2vec-store:assembly-v3 ...]
 
 Reads each setting's newest completed run from its store (read-only: the Ψ, Actions, action MSE, FQE
 and measured returns the run left; nothing is trained) and runs the study once per variant

@@ -128,6 +128,10 @@ class EvaluationConfig:
         check_answer(self.answer, self.predictor, "evaluation.")
         if self.inner_criterion not in INNER_CRITERIA:
             raise ValueError(f"evaluation.inner_criterion={self.inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
+        if self.inner_criterion == "pooled" and self.inner_repeats < 2:
+            raise ValueError(f"evaluation.inner_criterion='pooled' with evaluation.inner_repeats={self.inner_repeats}: "
+                             "its margin is the spread over partitions; use inner_repeats >= 2 or "
+                             "inner_criterion = 'regret_at_1'")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
 

@@ -404,8 +404,10 @@ def select_representation(
     ``regressions``: name -> the regressor of that candidate, where it is not ``regression``.
 
     ``prefer``: simpler candidates (Breiman's one-standard-error rule): when the best is not one of
-    them, the best of those whose mean inner regret@1 is within one standard error of the best's
-    (over its inner folds) is returned instead.
+    them, the best of those within one standard error of the best's score is returned instead: its
+    mean inner regret@1 and the standard error over its inner folds, or with "pooled" its pooled
+    score and the standard error over the partitions ("pooled" needs ``repeats`` ≥ 2; with as many
+    folds as policies every partition is the same, so there is no margin and only a tie is kept).
 
     criterion "regret_at_1": lowest regret@1 (ties: higher ρ, then name); "spearman": highest ρ
     (ties: lower regret@1, then name); "nmae": lowest NMAE (defined on folds of one policy too,
@@ -418,6 +420,9 @@ def select_representation(
         raise ValueError("representations is empty: there is nothing to select from")
     if criterion not in SELECTION_CRITERIA:
         raise ValueError(f"criterion={criterion!r}: choose one of {SELECTION_CRITERIA}")
+    if criterion == "pooled" and repeats < 2:
+        raise ValueError(f"criterion='pooled' with repeats={repeats}: its margin is the spread over partitions, "
+                         "use at least 2")
     names = sorted(representations)
     k = min(folds, len(values))
     if k < 2 or np.ptp(values) == 0:
@@ -433,8 +438,8 @@ def select_representation(
                                             (regressions or {}).get(name, regression),
                                             partition_size=k if criterion == "pooled" else None)
         regret, rho = inner["regret_at_1"], -np.nan_to_num(inner["spearman"])
-        keys[name] = {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret),
-                      "pooled": (-inner.get("pooled", 0.0), regret, rho)}[criterion]
+        keys[name] = ((-inner["pooled"], regret, rho) if criterion == "pooled" else
+                      {"regret_at_1": (regret, rho), "spearman": (rho, regret), "nmae": (inner["nmae"], regret)}[criterion])
     best_name = min(names, key=lambda name: keys[name])  # the first of equal keys: by name
     if best_name in prefer:
         return best_name

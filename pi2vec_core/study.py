@@ -124,7 +124,7 @@ class StudyConfig:
     its predictor (PREDICTORS); ``inner_repeats``: the shuffled partitions each inner-CV choice (the
     answer's representation, the tuned baselines' ridge) averages over; ``prefer_estimates``: the
     answer keeps an estimate's own order (ESTIMATE_ORDERS) within one standard error of the best
-    candidate's inner regret@1 (``select_representation``'s ``prefer``); ``inner_criterion``: how the
+    candidate's inner score (``select_representation``'s ``prefer``); ``inner_criterion``: how the
     answer's inner CV scores a candidate (INNER_CRITERIA; the tuned baselines keep NMAE)."""
 
     folds: int = 3
@@ -143,6 +143,9 @@ class StudyConfig:
             raise ValueError(f"inner_repeats={self.inner_repeats}: must be at least 1")
         if self.inner_criterion not in INNER_CRITERIA:
             raise ValueError(f"inner_criterion={self.inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
+        if self.inner_criterion == "pooled" and self.inner_repeats < 2:
+            raise ValueError(f"inner_criterion='pooled' with inner_repeats={self.inner_repeats}: its margin is the "
+                             "spread over partitions; use inner_repeats >= 2 or inner_criterion = 'regret_at_1'")
 
 
 def check_answer(answer: str, predictor: str, prefix: str = "") -> None:

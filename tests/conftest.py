@@ -177,12 +177,18 @@ def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
     workdir = tmp_path_factory.mktemp("finished-run")
     store = workdir / "new" / "nested store"
     env = {**os.environ, "PREFECT_HOME": str(workdir / ".prefect"), "PREFECT_API_URL": prefect_server.url}
-    result = subprocess.run(
+    process = subprocess.Popen(
         [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(TINY_CONFIG), "--store", str(store),
          "--reports", str(workdir / "reports")],
-        cwd=TINY_CONFIG.parents[2], env=env, capture_output=True, text=True, timeout=600,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as a terminal starts it
-    return store, result.returncode, result.stdout + result.stderr
+        cwd=TINY_CONFIG.parents[2], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as from a terminal
+    try:
+        log, _ = process.communicate(timeout=600)
+    except BaseException:  # hung, or the suite interrupted: the run and its children must not go on
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(30)
+        raise
+    return store, process.returncode, log
 
 
 def finished_store(finished_run) -> Path:

@@ -137,6 +137,14 @@ def test_the_pooled_criterion_picks_the_best_pooled_score_and_keeps_an_estimate_
     assert within and beyond
     assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled", prefer=(within[0],)) == within[0]
     assert select_representation(candidates, values, 3, 0, repeats=10, criterion="pooled", prefer=(beyond[0],)) == by_pooled
+    # one partition gives the pooled score no spread, so no margin: refused, naming the setting
+    with pytest.raises(ValueError, match="criterion='pooled' with repeats=1"):
+        select_representation(candidates, values, 3, 0, repeats=1, criterion="pooled")
+    with pytest.raises(ValueError, match="inner_criterion='pooled' with inner_repeats=1"):
+        StudyConfig(inner_repeats=1)
+    with pytest.raises(ValueError, match="evaluation.inner_criterion='pooled' with evaluation.inner_repeats=1"):
+        EvaluationConfig(inner_repeats=1)
+    assert StudyConfig(inner_repeats=1, inner_criterion="regret_at_1").inner_repeats == 1
     assert StudyConfig().inner_criterion == "pooled"  # "Judge each candidate on all ..." in docs/RESULTS.md
     with pytest.raises(ValueError, match="inner_criterion='mse'"):
         StudyConfig(inner_criterion="mse")

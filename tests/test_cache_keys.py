@@ -97,7 +97,13 @@ def digests(*projects: Path) -> list[dict[str, str]]:
     running = [subprocess.Popen([sys.executable, "-c", code(project)], cwd=project, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(project)})
                for project in projects]
-    outputs = [process.communicate(timeout=300) for process in running]
+    try:
+        outputs = [process.communicate(timeout=300) for process in running]
+    finally:  # a hung or failed one: none of the others goes on
+        for process in running:
+            if process.poll() is None:
+                process.kill()
+                process.wait(30)
     for process, (_, stderr) in zip(running, outputs):
         assert process.returncode == 0, stderr[-3000:]
     return [json.loads(stdout.strip().splitlines()[-1]) for stdout, _ in outputs]

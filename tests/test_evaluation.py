@@ -86,16 +86,18 @@ def test_inner_scores_are_the_cross_validation_summary_means_of_the_selection_cr
 
 
 @pytest.mark.parametrize("regression", [RegressionConfig(), RegressionConfig(alpha=0.0, monotone=True)])
-def test_pooled_inner_score_scores_each_partitions_held_out_predictions_of_every_policy_together(regression):
+@pytest.mark.parametrize("informative", [True, False])  # False: a constant column, every prediction tied
+def test_pooled_inner_score_scores_each_partitions_held_out_predictions_of_every_policy_together(regression,
+                                                                                                 informative):
     rng = np.random.default_rng(9)
-    values = np.r_[rng.normal(size=10), 2.5, 2.5]  # a tie at the top: regret@1 averages over the tied picks
-    representation = values[:, None] + rng.normal(scale=1.0, size=(12, 1))
+    values = np.r_[rng.normal(size=9), 2.5, 2.5]  # a tie at the top; 11 policies: folds of 4, 4 and 3
+    representation = (values[:, None] + rng.normal(scale=1.0, size=(11, 1)) if informative else np.ones((11, 1)))
     folds, repeats = 3, 4
-    splits = cv_splits(12, folds, repeats, 1)
+    splits = cv_splits(11, folds, repeats, 1)
     scores = inner_scores(representation, values, splits, regression, partition_size=folds)
     per_partition = []
     for r in range(repeats):  # by hand: one fit per fold, its held-out predictions put back in place
-        pooled = np.empty(12)
+        pooled = np.empty(11)
         for train, test in splits[r * folds:(r + 1) * folds]:
             pooled[test] = fit_regressor(representation[train], values[train], regression).predict(representation[test])
         picked = values[pooled == pooled.max()].mean()

@@ -151,7 +151,8 @@ def test_a_dask_cluster_of_separate_processes_gives_the_same_psi_and_metrics_as_
     from distributed import Client
 
     url, env = server
-    local = finished_store(finished_run)  # the same config run by `pi2vec run` on this machine's cores
+    local = tmp_path / "local"  # the same config run by `pi2vec run` on this machine's cores (a copy: read-only use)
+    shutil.copytree(finished_store(finished_run), local)
     address, processes = dask_cluster(env, 2, tmp_path)
     try:
         with Client(address, timeout=120) as client:
