@@ -1,6 +1,6 @@
 """The evaluation's cross-validation (every row of a run's table), closed-form against scikit-learn / scipy.
 
-    .venv/bin/python bench/evaluation_speed.py [--store pi2vec-store] [--rounds 3]
+    .venv/bin/python bench/evaluation_speed.py [--store pi2vec-store] [--rounds 3] [--criteria]
 
 Runs ``run_study`` on the latest run of a store (its measured policies, every fitted row, the
 answer's pool, the GP answer) with the closed-form ridge and ranks the core uses; with the inner
@@ -8,13 +8,15 @@ CV's criteria scored one fold at a time through ``cross_validate`` (as before th
 ``inner_scores``); and with the reference implementations they replaced (scikit-learn's Ridge /
 LinearRegression, scipy's spearmanr, a t quantile per summary) patched in as well, alternating in
 one process. Prints seconds per study for each, their ratios, and the largest difference between
-the tables.
+the tables. ``--criteria`` instead times the study plus the ranking's pick with each inner
+criterion (``StudyConfig.inner_criterion``), alternating, on the batched path.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -27,7 +29,7 @@ sys.path.insert(0, str(REPO))
 
 from pi2vec_core import evaluation  # noqa: E402
 from pi2vec_core.evaluation import METRICS, MetricSummary  # noqa: E402
-from pi2vec_core.study import run_study  # noqa: E402
+from pi2vec_core.study import INNER_CRITERIA, ranking_representation, run_study  # noqa: E402
 
 
 def reference_regressor(representations, values, config=evaluation.RegressionConfig()):
@@ -89,6 +91,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--store", type=Path, default=Path("pi2vec-store"))
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--criteria", action="store_true", help="compare the inner criteria instead")
     args = parser.parse_args()
     from storage.catalog import Catalog
     from tasks.ranking import load_state
@@ -100,9 +103,14 @@ def main() -> None:
     values, fitted = snapshot.values, snapshot.rows(measured)
     unfitted = {name: estimate[measured] for name, estimate in snapshot.estimates.items()}
 
-    def study():
-        return run_study(values, fitted, snapshot.psi_rows, unfitted, state.study, snapshot.candidates,
+    def study(config=state.study):
+        return run_study(values, fitted, snapshot.psi_rows, unfitted, config, snapshot.candidates,
                          snapshot.evidence())
+
+    if args.criteria:
+        compare_criteria(study, lambda config: ranking_representation(values, fitted, snapshot.candidates, config),
+                         state.study, args.rounds)
+        return
 
     timings = {label: [] for label in IMPLEMENTATIONS}
     tables = {}
@@ -121,6 +129,23 @@ def main() -> None:
         print(f"  {label:<44} {np.median(seconds):6.2f} CPU-s per study (median of {args.rounds}), "
               f"{np.median(seconds) / np.median(timings[now]):5.1f}× now; largest difference of a table entry "
               f"{difference:.2e}")
+
+
+def compare_criteria(study, pick, base, rounds: int) -> None:
+    """CPU seconds of the study and of the ranking's pick with each inner criterion, alternating."""
+    timings = {criterion: [] for criterion in INNER_CRITERIA}
+    for _ in range(rounds):
+        for criterion in INNER_CRITERIA:
+            config = dataclasses.replace(base, inner_criterion=criterion)
+            started = time.process_time()
+            study(config)
+            chosen = pick(config)
+            timings[criterion].append(time.process_time() - started)
+            print(f"  {criterion}: the ranking picks {chosen}")
+    first = np.median(timings[INNER_CRITERIA[0]])
+    for criterion, seconds in timings.items():
+        print(f"  inner_criterion={criterion:<12} {np.median(seconds):6.2f} CPU-s per study and pick "
+              f"(median of {rounds}), {np.median(seconds) / first:5.2f}× {INNER_CRITERIA[0]}")
 
 
 if __name__ == "__main__":
