@@ -26,7 +26,7 @@ from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.baselines import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
-from pi2vec_core.study import INNER_CRITERIA, StudyConfig, check_answer
+from pi2vec_core.study import StudyConfig, check_answer, check_inner_cv
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
 
@@ -121,17 +121,10 @@ class EvaluationConfig:
             raise ValueError(f"evaluation.folds={self.folds}: cross-validation needs at least 2 folds")
         if self.repeats < 1:
             raise ValueError(f"evaluation.repeats={self.repeats}: must be at least 1")
-        if self.inner_repeats < 1:
-            raise ValueError(f"evaluation.inner_repeats={self.inner_repeats}: must be at least 1")
         if self.alpha < 0:
             raise ValueError(f"evaluation.alpha={self.alpha}: must be >= 0")
         check_answer(self.answer, self.predictor, "evaluation.")
-        if self.inner_criterion not in INNER_CRITERIA:
-            raise ValueError(f"evaluation.inner_criterion={self.inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
-        if self.inner_criterion == "pooled" and self.inner_repeats < 2:
-            raise ValueError(f"evaluation.inner_criterion='pooled' with evaluation.inner_repeats={self.inner_repeats}: "
-                             "its margin is the spread over partitions; use inner_repeats >= 2 or "
-                             "inner_criterion = 'regret_at_1'")
+        check_inner_cv(self.inner_repeats, self.inner_criterion, "evaluation.")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
 

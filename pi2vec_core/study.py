@@ -139,13 +139,7 @@ class StudyConfig:
 
     def __post_init__(self) -> None:
         check_answer(self.answer, self.predictor)
-        if self.inner_repeats < 1:
-            raise ValueError(f"inner_repeats={self.inner_repeats}: must be at least 1")
-        if self.inner_criterion not in INNER_CRITERIA:
-            raise ValueError(f"inner_criterion={self.inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
-        if self.inner_criterion == "pooled" and self.inner_repeats < 2:
-            raise ValueError(f"inner_criterion='pooled' with inner_repeats={self.inner_repeats}: its margin is the "
-                             "spread over partitions; use inner_repeats >= 2 or inner_criterion = 'regret_at_1'")
+        check_inner_cv(self.inner_repeats, self.inner_criterion)
 
 
 def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
@@ -154,6 +148,17 @@ def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
         raise ValueError(f"{prefix}answer={answer!r}: choose one of {sorted(ANSWERS)}")
     if predictor not in PREDICTORS:
         raise ValueError(f"{prefix}predictor={predictor!r}: choose one of {list(PREDICTORS)}")
+
+
+def check_inner_cv(inner_repeats: int, inner_criterion: str, prefix: str = "") -> None:
+    """Raise ValueError naming the (prefixed) key when the inner CV's partitions or criterion are impossible."""
+    if inner_repeats < 1:
+        raise ValueError(f"{prefix}inner_repeats={inner_repeats}: must be at least 1")
+    if inner_criterion not in INNER_CRITERIA:
+        raise ValueError(f"{prefix}inner_criterion={inner_criterion!r}: choose one of {list(INNER_CRITERIA)}")
+    if inner_criterion == "pooled" and inner_repeats < 2:
+        raise ValueError(f"{prefix}inner_criterion='pooled' with {prefix}inner_repeats={inner_repeats}: its margin is "
+                         "the spread over partitions; use inner_repeats >= 2 or inner_criterion = 'regret_at_1'")
 
 
 def answer_row(answer: str, predictor: str = "ridge") -> str:

@@ -234,4 +234,5 @@ def test_a_run_recorded_before_the_inner_cv_fields_is_re_ranked_as_it_was():
     before = {"folds": 3, "repeats": 10, "seed": 0, "alpha": 1.0, "answer": "best-joined", "predictor": "gp"}
     old = recorded_study(before)  # ranking_inputs of a run from before 2026-12-23's fields
     assert (old.inner_repeats, old.prefer_estimates, old.answer) == (1, False, "best-joined")
+    assert old.inner_criterion == "regret_at_1"  # and before 2026-12-24's
     assert recorded_study(dataclasses.asdict(StudyConfig())) == StudyConfig()  # a run of today keeps today's
