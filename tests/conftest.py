@@ -169,6 +169,46 @@ def prefect_server(tmp_path_factory):
 TINY_CONFIG = Path(__file__).resolve().parent / "configs" / "tiny.toml"
 
 
+def start_pipeline(store: Path, config: Path = TINY_CONFIG, log: Path | None = None, workdir: Path | None = None,
+                   server: SharedServer | None = None) -> subprocess.Popen:
+    """`pi2vec run` in its own process group; logs, reports and PREFECT_HOME go to ``workdir``.
+    Without ``server`` the run starts a temporary Prefect server of its own."""
+    workdir = workdir or store.parent
+    home = workdir / f".prefect-{store.name}"
+    env = {**os.environ, "PREFECT_HOME": str(home)}
+    if server is None:
+        with_migrated_database(home)  # a user's home after its first run
+        env.pop("PREFECT_API_URL", None)
+    else:
+        env["PREFECT_API_URL"] = server.url
+    out = open(log or workdir / f"{store.name}.log", "ab")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(config), "--store", str(store),
+         "--reports", str(workdir / f"reports-{store.name}")],
+        cwd=TINY_CONFIG.parents[2], env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+        # as a terminal starts it: an earlier test can leave SIGINT ignored in pytest, and an ignored
+        # signal is inherited across exec (pi2vec keeps an ignored SIGINT ignored, as it should)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    process.prefect_home = env["PREFECT_HOME"]
+    return process
+
+
+def run_pipeline(store: Path, config: Path = TINY_CONFIG, workdir: Path | None = None, timeout: float = 600,
+                 server: SharedServer | None = None) -> tuple[int, str]:
+    """``start_pipeline``, waited for: (exit code, log)."""
+    workdir = workdir or store.parent
+    log = workdir / f"{store.name}-{time.monotonic_ns()}.log"
+    process = start_pipeline(store, config, log=log, workdir=workdir, server=server)
+    try:
+        process.wait(timeout)
+    except BaseException:  # hung, or the suite interrupted: the run must not go on eating the cores
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(30)
+        raise
+    return process.returncode, log.read_text(errors="replace")
+
+
 @pytest.fixture(scope="session")
 def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
     """One tiny `pi2vec run` in a fresh process against the session's server, into a store whose parent
@@ -176,19 +216,8 @@ def finished_run(tmp_path_factory, prefect_server) -> tuple[Path, int, str]:
     that only need a finished store (test_reliability, test_operations); they copy it before changing it."""
     workdir = tmp_path_factory.mktemp("finished-run")
     store = workdir / "new" / "nested store"
-    env = {**os.environ, "PREFECT_HOME": str(workdir / ".prefect"), "PREFECT_API_URL": prefect_server.url}
-    process = subprocess.Popen(
-        [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(TINY_CONFIG), "--store", str(store),
-         "--reports", str(workdir / "reports")],
-        cwd=TINY_CONFIG.parents[2], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as from a terminal
-    try:
-        log, _ = process.communicate(timeout=600)
-    except BaseException:  # hung, or the suite interrupted: the run and its children must not go on
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait(30)
-        raise
-    return store, process.returncode, log
+    code, log = run_pipeline(store, workdir=workdir, server=prefect_server)
+    return store, code, log
 
 
 def finished_store(finished_run) -> Path:

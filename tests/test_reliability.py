@@ -12,59 +12,19 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
 
-from conftest import SharedServer, finished_store, no_server_outlives, with_migrated_database
+from conftest import finished_store, no_server_outlives, run_pipeline as run, start_pipeline as start
 from storage.catalog import Catalog
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "tests" / "configs" / "tiny.toml"
 ZOO = 5
 BRANCHES = ZOO * 4  # 2 encoders × 2 variants
-
-
-def start(store: Path, config: Path = TINY, log: Path | None = None, workdir: Path | None = None,
-          server: SharedServer | None = None) -> subprocess.Popen:
-    """`pi2vec run` in its own process group; logs, reports and PREFECT_HOME go to ``workdir``.
-    Without ``server`` the run starts a temporary Prefect server of its own."""
-    workdir = workdir or store.parent
-    home = workdir / f".prefect-{store.name}"
-    env = {**os.environ, "PREFECT_HOME": str(home)}
-    if server is None:
-        with_migrated_database(home)  # a user's home after its first run
-        env.pop("PREFECT_API_URL", None)
-    else:
-        env["PREFECT_API_URL"] = server.url
-    out = open(log or workdir / f"{store.name}.log", "ab")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "pi2vec_cli", "run", "--config", str(config), "--store", str(store),
-         "--reports", str(workdir / f"reports-{store.name}")],
-        cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
-        # as a terminal starts it: an earlier test can leave SIGINT ignored in pytest, and an ignored
-        # signal is inherited across exec (pi2vec keeps an ignored SIGINT ignored, as it should)
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    process.prefect_home = env["PREFECT_HOME"]
-    return process
-
-
-def run(store: Path, config: Path = TINY, workdir: Path | None = None, timeout: float = 600,
-        server: SharedServer | None = None) -> tuple[int, str]:
-    workdir = workdir or store.parent
-    log = workdir / f"{store.name}-{time.monotonic_ns()}.log"
-    process = start(store, config, log=log, workdir=workdir, server=server)
-    try:
-        process.wait(timeout)
-    except BaseException:  # hung, or the suite interrupted: the run must not go on eating the cores
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait(30)
-        raise
-    return process.returncode, log.read_text(errors="replace")
 
 
 def kill_when(process: subprocess.Popen, condition, timeout: float = 300) -> None:
