@@ -47,6 +47,10 @@ SPLITS = {"inner": (DECIDE, REPORT),
           # "Judge each candidate on all its training policies at once": the five settings that decided before
           "pooled": ((*DECIDE, f"{CORNER3}:team-window-open-v3-corner3@corner3", f"{CORNER3}:team-push-v3-corner3@corner3"),
                      REPORT),
+          # "An answer that adds to the validation error": three new settings decide, the five untouched report
+          "anchored": (tuple(f"{CORNER3}:team-{task}-v3-corner3@corner3" for task in ("faucet-open", "coffee-button", "sweep-into")),
+                       tuple(f"{CORNER3}:team-{task}-v3-corner3@corner3"
+                             for task in ("door-open", "drawer-open", "bin-picking", "handle-press", "plate-slide"))),
           # "The defaults on two settings no decision saw": report only
           "fresh": ((), (f"{CORNER3}:team-handle-press-v3-corner3@corner3", f"{CORNER3}:team-plate-slide-v3-corner3@corner3"))}
 

@@ -52,15 +52,19 @@ def print_ranking(ranking: list[dict]) -> None:
     if not ranking:
         return
     level = ranking[0].get("level", 0.9)
-    ordered_by = {"gp": "the GP mean", "estimate": "the estimate's own order"}.get(ranking[0].get("predictor"),
-                                                                                "ridge regression")
-    interval_of = "the line's" if ranking[0].get("predictor") == "estimate" else "GP mean and"
+    from pi2vec_core.ranking import INTERVAL_SOURCES
+
+    ordered_by = {"gp": "the GP mean", "estimate": "the estimate's own order",
+                  "anchored": "its prediction averaged with action MSE's order"}.get(ranking[0].get("predictor"),
+                                                                                     "ridge regression")
+    interval_of = {"estimate": "the line's", "anchored": "the leave-one-out (jackknife)"}.get(
+        ranking[0].get("predictor"), "GP mean and")
     typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first, by {ordered_by}; {interval_of} {level:.0%} "
                "interval; nearest measured policies):")
     for i, entry in enumerate(ranking, 1):
         line = f"  {i:2d}. {entry['name']:<36} {entry['predicted_return']:9.1f}   [{entry['representation']}]"
         if entry.get("gp_mean") is not None:
-            source = "line" if entry.get("predictor") == "estimate" else "GP"
+            source = INTERVAL_SOURCES.get(entry.get("predictor"), "GP")
             line += f"   {source} {entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
         typer.echo(line)
         if entry.get("warning"):

@@ -36,11 +36,15 @@ class RegressionConfig:
       standardize: scale each representation dimension to unit variance first.
       monotone: the slope may not be negative (one dimension only): the predictions keep the
         representation's order, as a fixed estimate (higher = better) calibrated to returns.
+      anchored: the mean of two fits, this ridge on every column but the last and the monotone line
+        on the last (a fixed estimate's column, higher = better): a representation's prediction
+        averaged with the estimate's. Still one linear function of the columns.
     """
 
     alpha: float = 1.0
     standardize: bool = False
     monotone: bool = False
+    anchored: bool = False
 
     def __post_init__(self) -> None:
         if self.alpha < 0:
@@ -220,6 +224,10 @@ def _check_pair(values: np.ndarray, predictions: np.ndarray) -> None:
 # ----------------------------------------------------------------------------- regression
 
 
+# A fixed estimate calibrated to returns: least squares on its one column, the slope not negative.
+MONOTONE_LINE = RegressionConfig(alpha=0.0, monotone=True)
+
+
 @dataclass(frozen=True)
 class LinearFit:
     """V ≈ ⟨x, coef⟩ + intercept on the raw x, fitted by ``fit_regressor``."""
@@ -238,6 +246,13 @@ def fit_regressor(representations: np.ndarray, values: np.ndarray, config: Regre
     per-call checks cost 30× the solve. The smaller of the primal and dual systems is solved."""
     x = np.asarray(representations, dtype=np.float64)
     y = np.asarray(values, dtype=np.float64)
+    if config.anchored:
+        if x.ndim != 2 or x.shape[1] < 2:
+            raise ValueError(f"an anchored fit takes a representation and an estimate's column ([P, D + 1]), "
+                             f"got shape {x.shape}")
+        ridge = fit_regressor(x[:, :-1], y, dataclasses.replace(config, anchored=False))
+        line = fit_regressor(x[:, -1:], y, MONOTONE_LINE)
+        return LinearFit(np.concatenate([ridge.coef, line.coef]) / 2, (ridge.intercept + line.intercept) / 2)
     if config.monotone and (x.ndim != 2 or x.shape[1] != 1):
         raise ValueError(f"a monotone fit takes one column ([P, 1]), got shape {x.shape}: fit a fixed estimate's column")
     mean = x.mean(axis=0)
@@ -504,6 +519,9 @@ def inner_scores(representations: np.ndarray, values: np.ndarray, splits, regres
 
 def _batched_ridge(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, config: RegressionConfig) -> np.ndarray:
     """``fit_regressor(train_x[s], train_y[s], config).predict(test_x[s])`` for every s of a batch [S, n, D]."""
+    if config.anchored:
+        ridge = _batched_ridge(train_x[..., :-1], train_y, test_x[..., :-1], dataclasses.replace(config, anchored=False))
+        return (ridge + _batched_ridge(train_x[..., -1:], train_y, test_x[..., -1:], MONOTONE_LINE)) / 2
     mean = train_x.mean(axis=1, keepdims=True)
     scale = np.ones_like(mean)
     if config.standardize:

@@ -15,11 +15,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pi2vec_core.active_selection import RULES, acquisition, recommend_batch, ucb_beta
-from pi2vec_core.study import ESTIMATE_ORDERS, StudyConfig, gp_mean_ranks, rank_new_policies
-from pi2vec_core.uncertainty import (Evidence, GPConfig, interval, line_intervals, nearest_policies, ope_prior_mean,
-                                     posterior, range_warning)
+from pi2vec_core.study import (ESTIMATE_ORDERS, StudyConfig, candidate_regressions, gp_mean_ranks, is_anchored,
+                               rank_new_policies)
+from pi2vec_core.uncertainty import (Evidence, GPConfig, interval, jackknife_intervals, line_intervals, nearest_policies,
+                                     ope_prior_mean, posterior, range_warning)
 
 PRIORS = ("none", "fqe")
+# Whose interval a ranked policy's gp_low / gp_high hold, by its predictor (the GP's otherwise).
+INTERVAL_SOURCES = {"estimate": "line", "anchored": "jackknife"}
 # "ranking": the unmeasured policies in the order `pi2vec rank` gives them (re-ranked after every
 # measurement), then the acquisition rule for any further episodes; "ucb" / "ei": the acquisition
 # rule over every policy. "ranking" is the default because UCB alone, on flat and unidentified GP
@@ -71,10 +74,11 @@ class SelectionConfig:
 class RankedPolicy:
     """One unmeasured policy. ``index`` is its row in the new policies; ``neighbours`` holds
     (row in the measured policies, distance) pairs, nearest first; ``predictor`` is what made
-    ``predicted_return`` ("gp", "ridge", or "estimate": a fixed estimate's order, calibrated) and
-    ``gp_noise_fraction`` the GP's share of noise (0 with no GP). With "estimate", ``gp_mean`` / ``gp_low`` /
-    ``gp_high`` are the monotone line's prediction and interval (``uncertainty.line_intervals``):
-    the GP's would be centred elsewhere."""
+    ``predicted_return`` ("gp", "ridge", "estimate": a fixed estimate's order, calibrated, or "anchored":
+    a candidate averaged with action MSE's order) and ``gp_noise_fraction`` the GP's share of noise (0
+    with no GP). With "estimate", ``gp_mean`` / ``gp_low`` / ``gp_high`` are the monotone line's
+    prediction and interval (``uncertainty.line_intervals``), with "anchored" the averaged fit's
+    (``uncertainty.jackknife_intervals``): the GP's would be centred elsewhere."""
 
     index: int
     predicted_return: float
@@ -128,6 +132,10 @@ def rank_with_intervals(
     if chosen in ESTIMATE_ORDERS:  # no GP: the interval of the line that predicts, centred on its prediction
         predictor, noise_fraction = "estimate", 0.0
         means, low, high = line_intervals(fitted[chosen], values, new[chosen], selection.level)
+    elif is_anchored(chosen):  # no GP: the averaged fit's own leave-one-out interval
+        predictor, noise_fraction = "anchored", 0.0
+        means, low, high = jackknife_intervals(fitted[chosen], values, new[chosen],
+                                               candidate_regressions((chosen,), study)[chosen], selection.level)
     else:
         features = np.concatenate([fitted[chosen], new[chosen]])
         evidence = Evidence(np.concatenate([counts, np.zeros(num_new, dtype=int)]),

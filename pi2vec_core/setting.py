@@ -28,10 +28,13 @@ from pi2vec_core.study import (
     PsiLabel,
     StudyConfig,
     answer_pool,
+    candidate_regressions,
+    is_anchored,
     ranking_representation,
     run_study,
 )
-from pi2vec_core.uncertainty import CalibrationResult, Evidence, GPConfig, calibration, line_calibration
+from pi2vec_core.uncertainty import (CalibrationResult, Evidence, GPConfig, calibration, jackknife_calibration,
+                                     line_calibration)
 
 # 3 repeats from one optimiser start: ~9 GP fits, about a second (30 fits with restarts took 18 s)
 CALIBRATION_REPEATS = 3
@@ -162,6 +165,9 @@ def answer_setting(snapshot: SettingSnapshot, study: StudyConfig, selection: Sel
         repeats = min(study.repeats, CALIBRATION_REPEATS)
         checked = (line_calibration(fitted[chosen], evidence, study.folds, repeats, study.seed, selection.level)
                    if chosen in ESTIMATE_ORDERS else  # the intervals the ranking shows: the line's
+                   jackknife_calibration(fitted[chosen], evidence, candidate_regressions((chosen,), study)[chosen],
+                                         study.folds, repeats, study.seed, selection.level)
+                   if is_anchored(chosen) else
                    calibration(fitted[chosen], evidence, study.folds, repeats, study.seed,
                                GPConfig(level=selection.level, restarts=0, seed=study.seed,
                                         calibrate=selection.calibrate)))

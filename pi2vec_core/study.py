@@ -45,6 +45,9 @@ JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into 
 ACTION_MSE_ORDER = "action MSE (its order)"
 FQE_ORDER = "FQE (its order)"
 ESTIMATE_ORDERS = {ACTION_MSE_ORDER: (ACTION_MSE_FIT, -1.0), FQE_ORDER: (FQE_FIT, 1.0)}  # from: (column, sign)
+# A candidate averaged with the team's validation error: its ridge's prediction and action MSE's line's,
+# half each (RegressionConfig.anchored, on the candidate's columns with action MSE's order appended).
+ANCHORED = " + action MSE"
 
 # The product's answer: which representations the ranking chooses among by inner CV.
 ANSWERS = {
@@ -55,8 +58,11 @@ ANSWERS = {
     "best-with-baselines": "every Ψ ⊕ Actions, Actions, action MSE and FQE (fitted)",
     "best-with-estimates": "every Ψ ⊕ Actions, and action MSE and FQE each in its own order",
     "best-of-all-with-estimates": "every Ψ, Actions, every Ψ ⊕ Actions, and action MSE and FQE each in its own order",
+    "best-averaged-with-action-mse": "every Ψ, Actions and Ψ ⊕ Actions each averaged with action MSE's order, and "
+                                     "action MSE and FQE each in its own order",
 }
-WITH_ESTIMATES = ("best-with-estimates", "best-of-all-with-estimates")  # the rules that add ESTIMATE_ORDERS
+# the rules that add ESTIMATE_ORDERS
+WITH_ESTIMATES = ("best-with-estimates", "best-of-all-with-estimates", "best-averaged-with-action-mse")
 # What predicts the returns from the chosen representation: the paper's ridge, or the posterior
 # mean of the GP that already gives the intervals (nonlinear, on standardised features).
 PREDICTORS = ("ridge", "gp")
@@ -174,7 +180,9 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
 
     Without any Ψ, or without Actions where the rule needs it, the pool falls back to what exists
     (Actions alone when there is no Ψ). The WITH_ESTIMATES rules add the ESTIMATE_ORDERS columns of
-    the estimates present (from their fitted 1-d rows)."""
+    the estimates present (from their fitted 1-d rows). "best-averaged-with-action-mse" is
+    "best-of-all-with-estimates" with every candidate but the estimates' orders averaged with action
+    MSE's order (``with_anchored``); without action MSE it is "best-of-all-with-estimates"."""
     if answer not in ANSWERS:
         raise ValueError(f"answer={answer!r}: choose one of {sorted(ANSWERS)}")
     fitted, new = dict(fitted), dict(new)
@@ -184,8 +192,7 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     if answer in ("best-joined", "best-of-all", "best-with-baselines", *WITH_ESTIMATES) and has_actions and psi_names:
         fitted, new = with_joined(fitted, new, psi_names, ACTIONS)
         joins = tuple(name + JOINED for name in psi_names)
-    actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all",
-                                                       "best-of-all-with-estimates") else ()
+    actions = (ACTIONS,) if has_actions and answer in ("best-phi-or-actions", "best-of-all", *WITH_ESTIMATES[1:]) else ()
     baselines = tuple(name for name in TUNED_BASELINES if name in fitted)
     orders: tuple[str, ...] = ()
     if answer in WITH_ESTIMATES:
@@ -198,14 +205,30 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
             "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines,
             "best-with-estimates": (joins or psi_names or fallback) + orders,
-            "best-of-all-with-estimates": psi_names + actions + joins + orders}[answer]
+            "best-of-all-with-estimates": psi_names + actions + joins + orders,
+            "best-averaged-with-action-mse": psi_names + actions + joins + orders}[answer]
+    if answer == "best-averaged-with-action-mse" and ACTION_MSE_ORDER in orders and (ACTION_MSE_ORDER in new or not new):
+        fitted, new = with_anchored(fitted, new, psi_names + actions + joins)
+        pool = tuple(name + ANCHORED for name in psi_names + actions + joins) + orders
     return fitted, new, pool or (ACTIONS,)
 
 
 def candidate_regressions(names, config: StudyConfig) -> dict[str, RegressionConfig]:
-    """Each candidate's regressor: the ridge of the study, or MONOTONE_LINE for an estimate's order."""
-    return {name: MONOTONE_LINE if name in ESTIMATE_ORDERS else RegressionConfig(alpha=config.alpha)
-            for name in names}
+    """Each candidate's regressor: the ridge of the study, MONOTONE_LINE for an estimate's order, or the
+    ridge averaged with action MSE's line for an anchored candidate (``ANCHORED``)."""
+    return {name: MONOTONE_LINE if name in ESTIMATE_ORDERS else
+            RegressionConfig(alpha=config.alpha, anchored=is_anchored(name)) for name in names}
+
+
+def is_anchored(name: str) -> bool:
+    """Whether the candidate is another averaged with action MSE's order (``with_anchored``)."""
+    return name.endswith(ANCHORED)
+
+
+def is_linear_only(name: str) -> bool:
+    """Whether the candidate predicts by its own linear fit, never by the GP: an estimate's order or an
+    anchored candidate (the GP's mean would lose the estimate's calibrated half)."""
+    return name in ESTIMATE_ORDERS or is_anchored(name)
 
 
 def run_study(
@@ -260,7 +283,7 @@ def run_study(
                if name in TUNED_BASELINES else
                row("ridge", {name: rep}, lambda rep=rep: cross_validate(rep, values, config.folds, config.repeats,
                                                                         config.seed, regression)))
-        for name, rep in fitted.items() if name not in ESTIMATE_ORDERS  # their rows are the no-fit ones
+        for name, rep in fitted.items() if not is_linear_only(name)  # estimates' rows are the no-fit ones
     }
     if len(best_phi_candidates) > 1:
         candidates = {n: fitted[n] for n in best_phi_candidates}
@@ -332,12 +355,14 @@ def gp_answer_fold(pool: Mapping[str, np.ndarray], evidence: Evidence, config: S
     chooses it (``ranking_representation`` on the training policies), then the GP fitted on them
     predicts the held-out ones (one optimiser start: as the calibration check), or the ridge does
     where the GP's noise explains most of the returns (as ``rank_with_intervals``); an estimate's
-    order (ESTIMATE_ORDERS) is predicted by its monotone line, never by the GP."""
+    order (ESTIMATE_ORDERS) is predicted by its monotone line and an anchored candidate by its averaged
+    fit, never by the GP."""
     train, test = split
     values = np.asarray(evidence.means, dtype=float)
     name = ranking_representation(values[train], {n: r[train] for n, r in pool.items()}, tuple(pool), config)
-    if name in ESTIMATE_ORDERS:  # from one training policy too: then its return
-        return name, fit_regressor(pool[name][train], values[train], MONOTONE_LINE).predict(pool[name][test])
+    if is_linear_only(name):  # from one training policy too: then its return
+        regression = candidate_regressions((name,), config)[name]
+        return name, fit_regressor(pool[name][train], values[train], regression).predict(pool[name][test])
     counts = np.array(evidence.counts)
     counts[test] = 0
     fitted = posterior(pool[name], Evidence(counts, values, evidence.episode_variance), None,
@@ -401,8 +426,9 @@ def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray],
 
 
 def preferred(candidates, config: StudyConfig) -> tuple[str, ...]:
-    """The candidates the pick keeps within one standard error: the estimates' orders, with prefer_estimates."""
-    return tuple(name for name in candidates if name in ESTIMATE_ORDERS) if config.prefer_estimates else ()
+    """The candidates the pick keeps within one standard error, with prefer_estimates: those that rank by
+    an estimate, its order alone or averaged with it (``is_linear_only``)."""
+    return tuple(name for name in candidates if is_linear_only(name)) if config.prefer_estimates else ()
 
 
 def join_blocks(blocks: list[np.ndarray]) -> np.ndarray:
@@ -416,6 +442,18 @@ def join_blocks(blocks: list[np.ndarray]) -> np.ndarray:
         std = block.std(axis=0)
         parts.append((block - block.mean(axis=0)) / np.where(std > 0, std, 1.0) / np.sqrt(block.shape[1]))
     return np.concatenate(parts, axis=1)
+
+
+def with_anchored(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
+                  names: tuple[str, ...]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(fitted, new) plus ``<name> + action MSE`` for each of ``names``: its columns with action MSE's
+    order appended as the last (the column ``RegressionConfig.anchored`` fits its line on)."""
+    fitted_out, new_out = dict(fitted), dict(new)
+    for name in names:
+        fitted_out[name + ANCHORED] = np.concatenate([fitted[name], fitted[ACTION_MSE_ORDER]], axis=1)
+        if new:
+            new_out[name + ANCHORED] = np.concatenate([new[name], new[ACTION_MSE_ORDER]], axis=1)
+    return fitted_out, new_out
 
 
 def with_joined(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray], psi_names: tuple[str, ...],

@@ -38,7 +38,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Kernel, Matern, WhiteKernel
 
-from pi2vec_core.evaluation import CVResult, RegressionConfig, collect_folds, cv_splits, fit_regressor
+from pi2vec_core.evaluation import MONOTONE_LINE, CVResult, RegressionConfig, collect_folds, cv_splits, fit_regressor
 from pi2vec_core.validation import check_finite, check_rank
 
 KERNELS = ("matern", "independent")
@@ -381,8 +381,6 @@ def held_out_check(features: np.ndarray, evidence: Evidence, folds: int, repeats
     return CalibrationResult(float(inside.mean()), level, cv, stds, float(np.mean(high - low)))
 
 
-MONOTONE_LINE = RegressionConfig(alpha=0.0, monotone=True)
-
 
 def line_intervals(column: np.ndarray, values: np.ndarray, new_column: np.ndarray,
                    level: float = 0.9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -419,3 +417,36 @@ def line_calibration(column: np.ndarray, evidence: Evidence, folds: int = 3, rep
         return mean, (high - low) / (2 * z)
 
     return held_out_check(column, evidence, folds, repeats, seed, level, line_fold)
+
+
+def jackknife_intervals(features: np.ndarray, values: np.ndarray, new_features: np.ndarray, regression: RegressionConfig,
+                        level: float = 0.9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(prediction, low, high) of a linear fit with no closed-form interval (an anchored candidate's
+    averaged fit): the prediction ± Student's t (n − 1) times the root mean square of the fit's
+    leave-one-out residuals on the measured policies. Unbounded below 3 measured policies.
+
+    Args:
+      features: [n, D] the measured policies' columns; values: [n] their returns; new_features: [q, D].
+    """
+    mean = fit_regressor(features, values, regression).predict(new_features)
+    n = len(values)
+    if n < 3:
+        return mean, np.full_like(mean, -np.inf), np.full_like(mean, np.inf)
+    keep = ~np.eye(n, dtype=bool)
+    residuals = np.array([values[i] - fit_regressor(features[keep[i]], values[keep[i]], regression).predict(
+        features[i:i + 1])[0] for i in range(n)])
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * np.sqrt(np.mean(residuals**2))
+    return mean, mean - half, mean + half
+
+
+def jackknife_calibration(features: np.ndarray, evidence: Evidence, regression: RegressionConfig, folds: int = 3,
+                          repeats: int = 1, seed: int = 0, level: float = 0.9) -> CalibrationResult:
+    """``calibration`` for ``jackknife_intervals`` instead of the GP's, on the same folds."""
+    z = stats.norm.ppf(0.5 + level / 2)
+
+    def jackknife_fold(x, counts, means, train, test):
+        mean, low, high = jackknife_intervals(x[train], means[train], x[test], regression, level)
+        return mean, (high - low) / (2 * z)
+
+    return held_out_check(features, evidence, folds, repeats, seed, level, jackknife_fold)
+

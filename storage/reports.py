@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from pi2vec_core.evaluation import METRICS  # noqa: E402
 from pi2vec_core.reporting import HEADERS as METRIC_HEADERS  # noqa: E402
+from pi2vec_core.ranking import INTERVAL_SOURCES  # noqa: E402
 from pi2vec_core.study import ESTIMATE_ORDERS  # noqa: E402
 from storage.files import atomic_file  # noqa: E402
 
@@ -34,8 +35,8 @@ def results_table(evaluation: dict) -> list[list[str]]:
 def interval_cell(entry: dict) -> str:
     if entry.get("gp_mean") is None:
         return ""
-    source = "line " if entry.get("predictor") == "estimate" else ""  # the column holds the line's interval then
-    return f"{source}{entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
+    source = INTERVAL_SOURCES.get(entry.get("predictor"), "")  # the column holds that interval then
+    return f"{source + ' ' if source else ''}{entry['gp_mean']:.1f} [{entry['gp_low']:.1f}, {entry['gp_high']:.1f}]"
 
 
 def neighbours_cell(entry: dict) -> str:
@@ -83,6 +84,9 @@ def predictor_phrase(configured: str, ranking: list[dict], ranked_with: str = ""
     if used == "estimate":
         return ("the estimate's own order (a line with a non-negative slope puts it in returns; the intervals are "
                 "that line's)")
+    if used == "anchored":
+        return ("the mean of its ridge's prediction and action MSE's order (a line with a non-negative slope puts "
+                "it in returns); the intervals are the averaged fit's leave-one-out (jackknife) ones")
     if configured == "gp":
         return ("ridge regression: the GP mean was not used, as on the measured policies it predicted no better "
                 "than the ridge left-one-out, or its noise term explains most of their variance "

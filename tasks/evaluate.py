@@ -15,7 +15,7 @@ from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.setting import SettingSnapshot, answer_setting, check_enough_measured, with_estimates
-from pi2vec_core.study import ACTION_MSE, ESTIMATE_ORDERS, PsiLabel, StudyConfig, answer_row, run_study
+from pi2vec_core.study import ACTION_MSE, ESTIMATE_ORDERS, PsiLabel, StudyConfig, answer_row, is_anchored, run_study
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
@@ -84,7 +84,8 @@ def evaluate(
     calibrated = None
     if answer.calibration is not None:
         checked = answer.calibration
-        method = "line" if chosen in ESTIMATE_ORDERS else "GP"  # whose intervals the ranking shows
+        method = ("line" if chosen in ESTIMATE_ORDERS else "jackknife" if is_anchored(chosen)
+                  else "GP")  # whose intervals the ranking shows
         gp_name = f"{method} on {chosen}"
         for metric in METRICS:
             s = checked.cv.summary[metric]
