@@ -200,6 +200,24 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, fea
     parts = [state.snapshot.representations["π2vec state"], state.snapshot.representations["Actions"]]
     np.testing.assert_allclose(state.snapshot.representations["π2vec state ⊕ Actions"], join_blocks(parts))
 
+    # the rule that averages each candidate with action MSE: no table row per averaged candidate, and
+    # `pi2vec rank` rebuilds the same pool from the catalog
+    catalog.start_run("run-2b", {}, "drawer-open-v3")
+    averaged = evaluate.fn(store, "run-2b", "drawer-open-v3", dataset, dataset.key, policies, labels,
+                           {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": False,
+                            "answer": "best-averaged-with-action-mse"}, 0.99)
+    names = [row["representation"] for row in averaged["rows"]]
+    assert "π2vec answer (best-averaged-with-action-mse, GP mean)" in names
+    assert not any(name.endswith(" + action MSE") for name in names if not name.startswith(("GP on", "jackknife on")))
+    state = load_state(catalog, "run-2b")
+    assert "π2vec state ⊕ Actions + action MSE" in state.snapshot.candidates
+    assert averaged["ranked_with"] in state.snapshot.candidates
+    # here an averaged candidate ranks: its intervals, and their held-out check, are the jackknife's
+    assert averaged["ranked_with"].endswith(" + action MSE") and averaged["ranking"][0]["predictor"] == "anchored"
+    assert f"jackknife on {averaged['ranked_with']}" in names and averaged["calibration"]["method"] == "jackknife"
+    text = (Path(report.fn(str(tmp_path / "reports"), "run-2b", averaged)) / "report.md").read_text()
+    assert "leave-one-out (jackknife)" in text and "jackknife " in text
+
     # the cross-validation folds follow the policies, not the order they were listed in
     catalog.start_run("run-3", {}, "drawer-open-v3")
     reordered = evaluate.fn(store, "run-3", "drawer-open-v3", dataset, dataset.key, policies[::-1], labels,
