@@ -105,6 +105,38 @@ def action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, rows: np
     return float(np.mean(error**2))
 
 
+def demonstrator_change_weights(dataset_actions: np.ndarray, episode_ids: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """[R] the weight of each of ``rows``' steps: how fast the demonstrator's logged actions change
+    there, the mean of ‖a_t − a_{t−1}‖ and ‖a_{t+1} − a_t‖ over the neighbours in the same episode
+    (and in ``rows``), plus 1% of the mean change between neighbours so that no step weighs 0 (with no
+    change at all every step weighs alike)."""
+    actions = np.asarray(dataset_actions, dtype=np.float64)[rows]
+    episodes = np.asarray(episode_ids)[rows]
+    if len(actions) == 0:
+        return np.zeros(0)
+    change = np.linalg.norm(np.diff(actions, axis=0), axis=1)
+    same = episodes[1:] == episodes[:-1]  # a step and the next in one episode
+    before = np.concatenate([[0.0], np.where(same, change, 0.0)])
+    after = np.concatenate([np.where(same, change, 0.0), [0.0]])
+    neighbours = np.concatenate([[0], same.astype(int)]) + np.concatenate([same.astype(int), [0]])
+    weights = (before + after) / np.maximum(neighbours, 1)
+    mean_change = change[same].mean() if same.any() else 0.0
+    return weights + (0.01 * mean_change if mean_change > 0 else 1.0)
+
+
+def weighted_action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, episode_ids: np.ndarray,
+                        rows: np.ndarray) -> float:
+    """``action_mse`` with each step weighted by ``demonstrator_change_weights``: the error where the
+    demonstrator acts (changes its action) counts more than where it holds still. Lower is better.
+
+    Args: as ``action_mse``, and episode_ids: [T] each row's episode (rows of an episode in order)."""
+    action_mse(policy_actions, dataset_actions, rows)  # the same checks
+    rows = np.asarray(rows, bool)
+    weights = demonstrator_change_weights(dataset_actions, episode_ids, rows)
+    error = policy_actions[rows].astype(np.float64) - np.asarray(dataset_actions, dtype=np.float64)[rows]
+    return float(np.sum(weights * np.mean(error**2, axis=1)) / np.sum(weights))
+
+
 def action_error_representation(mse: np.ndarray) -> np.ndarray:
     """[P, 1] log action error: the 1-d representation a regressor fits (errors span orders of
     magnitude across checkpoints; on the log scale a linear fit is not dominated by the worst)."""

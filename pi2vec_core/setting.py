@@ -27,6 +27,8 @@ from pi2vec_core.study import (
     FoldMap,
     PsiLabel,
     StudyConfig,
+    WEIGHTED_ACTION_MSE,
+    WEIGHTED_ACTION_MSE_COLUMN,
     answer_pool,
     candidate_regressions,
     is_anchored,
@@ -99,12 +101,14 @@ def snapshot_of(
     answer: str,
     action_error: np.ndarray | None = None,
     fqe: np.ndarray | None = None,
+    weighted_action_error: np.ndarray | None = None,
 ) -> SettingSnapshot:
     """A setting's snapshot from its arrays (every one in ``policy_ids`` order; None = not stored).
 
     Args:
       actions: [P, D] the Actions baseline; action_error: [P] action MSE on the demonstrations;
-      fqe: [P] FQE estimates; psi: label -> [P, N] Ψ.
+      fqe: [P] FQE estimates; psi: label -> [P, N] Ψ; weighted_action_error: [P] the time-weighted
+        action MSE (``baselines.weighted_action_mse``), whose order the answer then ranks by.
       answer: the answer rule (``pi2vec_core.study.ANSWERS``): which joins the pool needs.
     """
     representations: dict[str, np.ndarray] = {}
@@ -114,6 +118,9 @@ def snapshot_of(
     if action_error is not None:
         representations[ACTION_MSE_FIT] = action_error_representation(action_error)
         estimates[ACTION_MSE] = -np.asarray(action_error, dtype=np.float64)  # lower error ranks higher
+    if weighted_action_error is not None:
+        representations[WEIGHTED_ACTION_MSE_COLUMN] = action_error_representation(weighted_action_error)
+        estimates[WEIGHTED_ACTION_MSE] = -np.asarray(weighted_action_error, dtype=np.float64)
     labels = sorted(psi)
     for label in labels:
         representations[label.row] = np.asarray(psi[label], dtype=np.float64)

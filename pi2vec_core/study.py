@@ -35,6 +35,12 @@ ACTIONS = "Actions"
 # error ranks higher, nothing fitted) and, as log error, a 1-d representation regressed like the others.
 ACTION_MSE = "action MSE (no fit)"
 ACTION_MSE_FIT = "action MSE (fit)"
+# The same error with each step weighted by how fast the demonstrator's actions change there
+# (baselines.weighted_action_mse): a no-fit row, and the order the answer ranks by in place of the plain
+# error's where it exists (decided by the rule written first: docs/RESULTS.md, "A validation error
+# weighted where the demonstrator's actions change"). Its log column feeds only that order: no row.
+WEIGHTED_ACTION_MSE = "time-weighted action MSE (no fit)"
+WEIGHTED_ACTION_MSE_COLUMN = "time-weighted action MSE (log)"
 FQE = "FQE (OPE)"  # the FQE estimate scored as it is
 FQE_FIT = "FQE (fit)"  # the FQE estimate as a 1-d representation, regressed to returns like the others
 TUNED_BASELINES = (ACTIONS, ACTION_MSE_FIT, FQE_FIT)
@@ -43,8 +49,12 @@ JOINED = " ⊕ Actions"  # suffix of a Ψ joined with the Actions baseline into 
 # (higher = better) calibrated to returns by a line whose slope may not be negative, never by the GP
 # (on action MSE's heavy tail the GP's mean ranked at ρ −0.054 where the order gave 0.813).
 ACTION_MSE_ORDER = "action MSE (its order)"
+WEIGHTED_ACTION_MSE_ORDER = "time-weighted action MSE (its order)"
 FQE_ORDER = "FQE (its order)"
-ESTIMATE_ORDERS = {ACTION_MSE_ORDER: (ACTION_MSE_FIT, -1.0), FQE_ORDER: (FQE_FIT, 1.0)}  # from: (column, sign)
+ESTIMATE_ORDERS = {ACTION_MSE_ORDER: (ACTION_MSE_FIT, -1.0), WEIGHTED_ACTION_MSE_ORDER: (WEIGHTED_ACTION_MSE_COLUMN, -1.0),
+                   FQE_ORDER: (FQE_FIT, 1.0)}  # from: (column, sign)
+# Where the weighted error exists, its order replaces the plain error's among the candidates.
+REPLACED_ORDERS = {ACTION_MSE_ORDER: WEIGHTED_ACTION_MSE_ORDER}
 # A candidate averaged with the team's validation error: its ridge's prediction and action MSE's line's,
 # half each (RegressionConfig.anchored, on the candidate's columns with action MSE's order appended).
 ANCHORED = " + action MSE"
@@ -197,7 +207,8 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     orders: tuple[str, ...] = ()
     if answer in WITH_ESTIMATES:
         for name, (column, sign) in ESTIMATE_ORDERS.items():
-            if column in fitted:
+            replacement = REPLACED_ORDERS.get(name)
+            if column in fitted and not (replacement and ESTIMATE_ORDERS[replacement][0] in fitted):
                 fitted[name] = sign * fitted[column]
                 if column in new:
                     new[name] = sign * new[column]
@@ -207,8 +218,9 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
             "best-with-estimates": (joins or psi_names or fallback) + orders,
             "best-of-all-with-estimates": psi_names + actions + joins + orders,
             "best-averaged-with-action-mse": psi_names + actions + joins + orders}[answer]
-    if answer == "best-averaged-with-action-mse" and ACTION_MSE_ORDER in orders and (ACTION_MSE_ORDER in new or not new):
-        fitted, new = with_anchored(fitted, new, psi_names + actions + joins)
+    error_order = next((name for name in (WEIGHTED_ACTION_MSE_ORDER, ACTION_MSE_ORDER) if name in orders), None)
+    if answer == "best-averaged-with-action-mse" and error_order and (error_order in new or not new):
+        fitted, new = with_anchored(fitted, new, psi_names + actions + joins, error_order)
         pool = tuple(name + ANCHORED for name in psi_names + actions + joins) + orders
     return fitted, new, pool or (ACTIONS,)
 
@@ -283,7 +295,8 @@ def run_study(
                if name in TUNED_BASELINES else
                row("ridge", {name: rep}, lambda rep=rep: cross_validate(rep, values, config.folds, config.repeats,
                                                                         config.seed, regression)))
-        for name, rep in fitted.items() if not is_linear_only(name)  # estimates' rows are the no-fit ones
+        for name, rep in fitted.items()  # estimates' rows are the no-fit ones; an order's own column has none
+        if not is_linear_only(name) and name != WEIGHTED_ACTION_MSE_COLUMN
     }
     if len(best_phi_candidates) > 1:
         candidates = {n: fitted[n] for n in best_phi_candidates}
@@ -444,15 +457,16 @@ def join_blocks(blocks: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(parts, axis=1)
 
 
-def with_anchored(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
-                  names: tuple[str, ...]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """(fitted, new) plus ``<name> + action MSE`` for each of ``names``: its columns with action MSE's
-    order appended as the last (the column ``RegressionConfig.anchored`` fits its line on)."""
+def with_anchored(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray], names: tuple[str, ...],
+                  error_order: str = ACTION_MSE_ORDER) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(fitted, new) plus ``<name> + action MSE`` for each of ``names``: its columns with the action
+    error's order (``error_order``) appended as the last (the column ``RegressionConfig.anchored`` fits
+    its line on)."""
     fitted_out, new_out = dict(fitted), dict(new)
     for name in names:
-        fitted_out[name + ANCHORED] = np.concatenate([fitted[name], fitted[ACTION_MSE_ORDER]], axis=1)
+        fitted_out[name + ANCHORED] = np.concatenate([fitted[name], fitted[error_order]], axis=1)
         if new:
-            new_out[name + ANCHORED] = np.concatenate([new[name], new[ACTION_MSE_ORDER]], axis=1)
+            new_out[name + ANCHORED] = np.concatenate([new[name], new[error_order]], axis=1)
     return fitted_out, new_out
 
 

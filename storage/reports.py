@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from pi2vec_core.evaluation import METRICS  # noqa: E402
 from pi2vec_core.reporting import HEADERS as METRIC_HEADERS  # noqa: E402
 from pi2vec_core.ranking import INTERVAL_SOURCES  # noqa: E402
-from pi2vec_core.study import ESTIMATE_ORDERS  # noqa: E402
+from pi2vec_core.study import ESTIMATE_ORDERS, WEIGHTED_ACTION_MSE  # noqa: E402
 from storage.files import atomic_file  # noqa: E402
 
 HEADERS = tuple((metric, METRIC_HEADERS[metric]) for metric in METRICS)
@@ -57,10 +57,18 @@ def demonstrations_line(evaluation: dict) -> str | None:
     mark = evaluation.get("demonstrations")
     if not mark or not mark.get("scored"):
         return None
+    weighted = (" The time-weighted row weighs each step by how fast the logged actions change there (the "
+                "mean change to its neighbours in the episode)." if WEIGHTED_ACTION_MSE in evaluation_rows(evaluation) else "")
     if mark["episodes"] is None:
         return ("Action MSE: against the logged actions of every episode (none marked as demonstrations; mark them "
-                "with `pi2vec import ... --demonstrations`, an `is_demonstration` column, or evaluation.demonstrations).")
-    return f"Action MSE: against the logged actions of {mark['episodes']} demonstration episodes ({mark['source']})."
+                "with `pi2vec import ... --demonstrations`, an `is_demonstration` column, or evaluation.demonstrations)."
+                + weighted)
+    return (f"Action MSE: against the logged actions of {mark['episodes']} demonstration episodes ({mark['source']})."
+            + weighted)
+
+
+def evaluation_rows(evaluation: dict) -> set[str]:
+    return {row["representation"] for row in evaluation.get("rows", [])}
 
 
 def answer_line(evaluation: dict) -> str | None:

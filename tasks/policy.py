@@ -13,7 +13,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.aggregate import sample_canonical_states
-from pi2vec_core.baselines import action_mse, demonstration_rows
+from pi2vec_core.baselines import action_mse, demonstration_rows, weighted_action_mse
 from pi2vec_core.encoders import StateStatistics
 from pi2vec_domains.policies import PROBE_BATCH
 from pi2vec_domains.registry import load_policy
@@ -123,8 +123,8 @@ def train_fqe(store: str, policy: PolicyFile, dataset: DatasetRef, actions: Acti
 @task(name="aggregate", cache_policy=NO_CACHE)
 def aggregate(store: str, dataset_key: str, dataset: DatasetRef, canonical: dict, branches: list[PolicyBranch],
               demonstrations: list[int] | None = None) -> int:
-    """Write every policy's Ψ (one per encoder/variant), Actions, action-MSE and FQE rows into DuckDB,
-    in one transaction.
+    """Write every policy's Ψ (one per encoder/variant), Actions, action-MSE (plain and time-weighted) and
+    FQE rows into DuckDB, in one transaction.
 
     ``branches``: per policy, its actions, trained Ψ (label -> train-psi result) and FQE value (or
     None). ``demonstrations``: the episodes the action error is measured on (None:
@@ -147,6 +147,8 @@ def aggregate(store: str, dataset_key: str, dataset: DatasetRef, canonical: dict
         vector = policy_actions_representation(policy_actions, canonical_rows)
         baselines.append((pid, "actions", vector.tolist()))
         baselines.append((pid, "action_mse", [action_mse(policy_actions, steps["action"], demo_rows)]))
+        baselines.append((pid, "action_mse_weighted",
+                          [weighted_action_mse(policy_actions, steps["action"], steps["episode"], demo_rows)]))
         if branch.fqe is not None:
             baselines.append((pid, "fqe", [branch.fqe]))
     Catalog(store).upsert_representations(dataset_key, psi, baselines)

@@ -81,10 +81,12 @@ def read_snapshot(catalog: Catalog, task: str, catalog_key: str, policies: list[
         raise ValueError(f"no stored representation for {[p['name'] for p in policies]}: rerun with --refresh to "
                          "rebuild the catalog")
     error = matrix(baselines.get("action_mse"), False)
+    weighted = matrix(baselines.get("action_mse_weighted"), False)
     fqe = matrix(baselines.get("fqe"), complete)
     counts, means, variance = measurement_evidence(catalog, task, policies)
     return snapshot_of(task, ids, [p["name"] for p in policies], counts, means, variance, actions, stored, answer,
-                       None if error is None else error[:, 0], None if fqe is None else fqe[:, 0])
+                       None if error is None else error[:, 0], None if fqe is None else fqe[:, 0],
+                       None if weighted is None or error is None else weighted[:, 0])
 
 
 def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> tuple[np.ndarray, np.ndarray, float | None]:

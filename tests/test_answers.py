@@ -411,3 +411,29 @@ def test_an_estimate_order_keeps_its_order_with_a_flat_line_few_policies_and_no_
     answer = answer_setting(snapshot, StudyConfig(folds=2, repeats=1, answer="best-with-estimates"))
     assert len(answer.ranked) == 10
     assert np.isfinite(answer.results[answer_row("best-with-estimates", "gp")].predictions).all()
+
+
+def test_where_the_time_weighted_error_exists_the_answer_ranks_by_its_order_and_both_errors_get_rows():
+    from pi2vec_core.setting import answer_setting, snapshot_of
+    from pi2vec_core.study import (ACTION_MSE, ACTION_MSE_FIT, ANCHORED, WEIGHTED_ACTION_MSE, WEIGHTED_ACTION_MSE_COLUMN,
+                                   WEIGHTED_ACTION_MSE_ORDER)
+
+    error, returns, psi, actions = heavy_tailed_team()
+    weighted = error * np.exp(np.random.default_rng(0).normal(scale=0.1, size=12))
+    counts = np.array([1] * 8 + [0] * 4)
+    ids = [f"p{i:02d}" for i in range(12)]
+    snapshot = snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
+                           {PsiLabel("random", "phi"): psi}, "best-with-estimates", action_error=error,
+                           weighted_action_error=weighted)
+    assert snapshot.candidates == ("π2vec random" + JOINED, WEIGHTED_ACTION_MSE_ORDER)  # in place of the plain order
+    np.testing.assert_allclose(snapshot.representations[WEIGHTED_ACTION_MSE_ORDER], -np.log(weighted)[:, None])
+    np.testing.assert_array_equal(snapshot.estimates[WEIGHTED_ACTION_MSE], -weighted)
+    answer = answer_setting(snapshot, StudyConfig(folds=3, repeats=3, answer="best-with-estimates"))
+    assert answer.chosen == WEIGHTED_ACTION_MSE_ORDER and [r.predictor for r in answer.ranked] == ["estimate"] * 4
+    assert {ACTION_MSE, WEIGHTED_ACTION_MSE, ACTION_MSE_FIT} <= set(answer.results)
+    assert WEIGHTED_ACTION_MSE_COLUMN not in answer.results and WEIGHTED_ACTION_MSE_ORDER not in answer.results
+    # the rule that averages with the action error averages with the weighted one
+    averaged = snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
+                           {PsiLabel("random", "phi"): psi}, "best-averaged-with-action-mse", action_error=error,
+                           weighted_action_error=weighted)
+    np.testing.assert_allclose(averaged.representations["π2vec random" + ANCHORED][:, -1], -np.log(weighted))

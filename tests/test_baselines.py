@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from pi2vec_core.baselines import action_error_representation, action_mse, demonstration_mark, demonstration_rows
+from pi2vec_core.baselines import (action_error_representation, action_mse, demonstration_mark, demonstration_rows,
+                                   demonstrator_change_weights, weighted_action_mse)
 
 # two episodes of 2 transitions (3 rows each; the last row holds s_T only)
 EPISODES = np.array([0, 0, 0, 1, 1, 1])
@@ -45,3 +46,27 @@ def test_log_error_representation_orders_like_the_error():
     rep = action_error_representation(np.array([0.01, 1.0, 100.0]))
     assert rep.shape == (3, 1)
     assert np.allclose(np.diff(rep[:, 0]), np.log(100.0))
+
+
+def test_step_weights_are_the_demonstrators_mean_action_change_to_its_neighbours_by_hand():
+    # one episode of 4 taken steps (logged 0, 1, 3, 3) and its last row; another of 2 (5, 5)
+    episodes = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    is_last = np.array([False] * 4 + [True, False, False, True])
+    logged = np.array([[0.0], [1.0], [3.0], [3.0], [9.0], [5.0], [5.0], [9.0]])
+    rows = demonstration_rows(episodes, is_last, None, None)
+    # changes between neighbours in an episode: 1, 2, 0 (episode 0) and 0 (episode 1); their mean 0.75
+    expected = np.array([1.0, 1.5, 1.0, 0.0, 0.0, 0.0]) + 0.01 * 0.75
+    np.testing.assert_allclose(demonstrator_change_weights(logged, episodes, rows), expected)
+    # the weighted error by hand: the squared error of each step, weighted
+    policy = np.array([[1.0], [1.0], [1.0], [1.0], [0.0], [5.0], [7.0], [0.0]])
+    squared = np.array([1.0, 0.0, 4.0, 4.0, 0.0, 4.0])
+    assert weighted_action_mse(policy, logged, episodes, rows) == pytest.approx(
+        np.sum(expected * squared) / np.sum(expected))
+    # a step where the demonstrator holds still counts less than one where it acts; the plain error
+    # counts them alike
+    assert weighted_action_mse(policy, logged, episodes, rows) < action_mse(policy, logged, rows)
+    # no change at all: every step weighs alike, and the weighted error is the plain one
+    still = np.full_like(logged, 2.0)
+    assert weighted_action_mse(policy, still, episodes, rows) == pytest.approx(action_mse(policy, still, rows))
+    with pytest.raises(ValueError, match="no dataset row"):
+        weighted_action_mse(policy, logged, episodes, np.zeros(8, bool))

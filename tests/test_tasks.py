@@ -128,7 +128,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, fea
     (count,), = catalog.query("select count(*) from psi")
     assert count == 5 * 4
     (baselines,), = catalog.query("select count(*) from baselines")
-    assert baselines == 5 * 3  # actions, action MSE and FQE per policy
+    assert baselines == 5 * 4  # actions, action MSE (plain and time-weighted) and FQE per policy
     steps = read_steps(dataset.directory(store))
     first = zoo[0]
     policy_actions = read_matrix(resolve_in_store(store, acted[first["name"]].path), "action")
@@ -157,7 +157,7 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, fea
                          {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": True, **PAPER_ANSWER}, 0.99)
     names = [row["representation"] for row in result["rows"]]
     assert names[0] == "Actions" and "π2vec BEST-φ" in names and "FQE (OPE)" in names
-    assert {"action MSE (no fit)", "action MSE (fit)"} <= set(names)
+    assert {"action MSE (no fit)", "action MSE (fit)", "time-weighted action MSE (no fit)"} <= set(names)
     assert [r["name"] for r in result["ranking"]] == [policies[-1]["name"]]
     ranked = result["ranking"][0]
     assert ranked["gp_low"] <= ranked["gp_mean"] <= ranked["gp_high"]
@@ -179,9 +179,10 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, fea
     assert {"report.md", "report.html", "scatter.png", "metrics.png"} <= {p.name for p in directory.iterdir()}
     assert "π2vec BEST-φ" in (directory / "report.md").read_text()
     scales = {row["representation"]: row["scale"] for row in result["rows"]}
-    assert scales["FQE (OPE)"] == scales["action MSE (no fit)"] == "estimate"
+    assert scales["FQE (OPE)"] == scales["action MSE (no fit)"] == scales["time-weighted action MSE (no fit)"] == "estimate"
     assert scales["Actions"] == scales["π2vec BEST-φ"] == scales["action MSE (fit)"] == "return"
     assert "Action MSE: against the logged actions of every episode (none marked" in (directory / "report.md").read_text()
+    assert "The time-weighted row weighs each step by how fast" in (directory / "report.md").read_text()
     assert "Pearson r ↑ | MMRV ↓" in (directory / "report.md").read_text()
     assert "plot each estimate on its own scale" in (directory / "report.md").read_text()
     json.dumps(result)  # task results stay small and serialisable
