@@ -5,7 +5,7 @@
 For each setting's newest completed run (read-only: nothing is trained or acted again), reads every
 policy's stored actions on the logs (``actions/<policy>/<dataset>*.parquet``) and the logs' own
 actions, recomputes the plain action MSE on the demonstration rows (checked against the catalog's
-value, so the rows are the run's), and the time-weighted one (``pi2vec_core.baselines.
+value, so the rows are the run's), and the time-weighted one (``pi2vec_core.action_error.
 weighted_action_mse``, as written in docs/RESULTS.md before any figure: "A validation error
 weighted where the demonstrator's actions change"). Prints both errors' no-fit rows, the default
 answer with each error in its pool, and the decision written there: over the DECIDE settings, the
@@ -31,8 +31,8 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from inner_repeats import CORNER3, cell, failures, load_setting  # noqa: E402
 
-from pi2vec_core.baselines import (action_error_representation, action_mse, demonstration_rows,  # noqa: E402
-                                   weighted_action_mse)
+from pi2vec_core.action_error import (action_error_representation, action_mse, demonstration_rows,  # noqa: E402
+                                      weighted_action_mse)
 from pi2vec_core.study import (ACTION_MSE, ACTION_MSE_FIT, ACTIONS, DEFAULT_ANSWER, FQE, FQE_FIT,  # noqa: E402
                                WEIGHTED_ACTION_MSE, WEIGHTED_ACTION_MSE_COLUMN, StudyConfig, answer_pool, answer_row,
                                run_study)

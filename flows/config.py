@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
 from pi2vec_domains.registry import DatasetConfig
-from pi2vec_core.baselines import demonstration_mark
+from pi2vec_core.action_error import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.study import StudyConfig, check_answer, check_inner_cv

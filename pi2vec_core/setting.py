@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pi2vec_core.baselines import action_error_representation
+from pi2vec_core.action_error import action_error_representation
 from pi2vec_core.evaluation import CVResult
 from pi2vec_core.ranking import Recommendation, RankedPolicy, SelectionConfig, next_evaluations, rank_with_intervals
 from pi2vec_core.study import (
@@ -108,7 +108,7 @@ def snapshot_of(
     Args:
       actions: [P, D] the Actions baseline; action_error: [P] action MSE on the demonstrations;
       fqe: [P] FQE estimates; psi: label -> [P, N] Ψ; weighted_action_error: [P] the time-weighted
-        action MSE (``baselines.weighted_action_mse``), whose order the answer then ranks by.
+        action MSE (``action_error.weighted_action_mse``), whose order the answer then ranks by.
       answer: the answer rule (``pi2vec_core.study.ANSWERS``): which joins the pool needs.
     """
     representations: dict[str, np.ndarray] = {}

@@ -36,7 +36,7 @@ ACTIONS = "Actions"
 ACTION_MSE = "action MSE (no fit)"
 ACTION_MSE_FIT = "action MSE (fit)"
 # The same error with each step weighted by how fast the demonstrator's actions change there
-# (baselines.weighted_action_mse): a no-fit row, and the order the answer ranks by in place of the plain
+# (action_error.weighted_action_mse): a no-fit row, and the order the answer ranks by in place of the plain
 # error's where it exists (decided by the rule written first: docs/RESULTS.md, "A validation error
 # weighted where the demonstrator's actions change"). Its log column feeds only that order: no row.
 WEIGHTED_ACTION_MSE = "time-weighted action MSE (no fit)"

@@ -9,7 +9,7 @@ from prefect import task
 from prefect.artifacts import create_markdown_artifact
 from prefect.context import TaskRunContext
 
-from pi2vec_core.baselines import demonstration_mark
+from pi2vec_core.action_error import demonstration_mark
 from pi2vec_core.encoders import transition_features
 from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.ranking import SelectionConfig

@@ -13,7 +13,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.aggregate import sample_canonical_states
-from pi2vec_core.baselines import action_mse, demonstration_rows, weighted_action_mse
+from pi2vec_core.action_error import action_mse, demonstration_rows, weighted_action_mse
 from pi2vec_core.encoders import StateStatistics
 from pi2vec_domains.policies import PROBE_BATCH
 from pi2vec_domains.registry import load_policy

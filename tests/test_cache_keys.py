@@ -40,6 +40,13 @@ def test_psi_training_does_not_depend_on_the_metaworld_domain():
     assert "pi2vec_domains.metaworld.envs" in code_modules(collect_dataset)
 
 
+def test_the_action_error_is_not_part_of_a_trainings_key():
+    # the aggregate task computes it beside the trainings' results; editing it retrains nothing
+    for task in (train_psi, train_fqe, act):
+        assert "pi2vec_core.action_error" not in code_modules(task), task.name
+    assert "pi2vec_core.baselines" in code_modules(train_fqe)  # FQE's own trainer is
+
+
 def test_where_a_training_runs_is_not_part_of_its_key():
     assert "tasks.training_processes" not in code_modules(train_psi)  # imported by tasks.policy, excluded
     assert "pi2vec_core.successor" in code_modules(train_fqe)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pi2vec_core.baselines import (action_error_representation, action_mse, demonstration_mark, demonstration_rows,
-                                   demonstrator_change_weights, weighted_action_mse)
+from pi2vec_core.action_error import (action_error_representation, action_mse, demonstration_mark, demonstration_rows,
+                                      demonstrator_change_weights, weighted_action_mse)
 
 # two episodes of 2 transitions (3 rows each; the last row holds s_T only)
 EPISODES = np.array([0, 0, 0, 1, 1, 1])
