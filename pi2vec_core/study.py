@@ -92,6 +92,11 @@ DEFAULT_PREFER_ESTIMATES = True
 # decided on the five earlier decide settings by the rule written first: "Judge each candidate on all ...").
 INNER_CRITERIA = ("regret_at_1", "pooled")
 DEFAULT_INNER_CRITERION = "pooled"
+# Which action error's order the answer ranks by where both are stored: the time-weighted one (decided by
+# the rule written first, "A validation error weighted where the demonstrator's actions change") or the
+# plain one (the choice before; the weighted row is then left out of the table).
+ACTION_ERRORS = ("time-weighted", "plain")
+DEFAULT_ACTION_ERROR = "time-weighted"
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
@@ -141,7 +146,8 @@ class StudyConfig:
     answer's representation, the tuned baselines' ridge) averages over; ``prefer_estimates``: the
     answer keeps an estimate's own order (ESTIMATE_ORDERS) within one standard error of the best
     candidate's inner score (``select_representation``'s ``prefer``); ``inner_criterion``: how the
-    answer's inner CV scores a candidate (INNER_CRITERIA; the tuned baselines keep NMAE)."""
+    answer's inner CV scores a candidate (INNER_CRITERIA; the tuned baselines keep NMAE);
+    ``action_error``: which action error the answer ranks by (ACTION_ERRORS)."""
 
     folds: int = 3
     repeats: int = 10
@@ -152,10 +158,12 @@ class StudyConfig:
     inner_repeats: int = DEFAULT_INNER_REPEATS
     prefer_estimates: bool = DEFAULT_PREFER_ESTIMATES
     inner_criterion: str = DEFAULT_INNER_CRITERION
+    action_error: str = DEFAULT_ACTION_ERROR
 
     def __post_init__(self) -> None:
         check_answer(self.answer, self.predictor)
         check_inner_cv(self.inner_repeats, self.inner_criterion)
+        check_action_error(self.action_error)
 
 
 def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
@@ -164,6 +172,12 @@ def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
         raise ValueError(f"{prefix}answer={answer!r}: choose one of {sorted(ANSWERS)}")
     if predictor not in PREDICTORS:
         raise ValueError(f"{prefix}predictor={predictor!r}: choose one of {list(PREDICTORS)}")
+
+
+def check_action_error(action_error: str, prefix: str = "") -> None:
+    """Raise ValueError naming the (prefixed) key when the action error is not one of ACTION_ERRORS."""
+    if action_error not in ACTION_ERRORS:
+        raise ValueError(f"{prefix}action_error={action_error!r}: choose one of {list(ACTION_ERRORS)}")
 
 
 def check_inner_cv(inner_repeats: int, inner_criterion: str, prefix: str = "") -> None:

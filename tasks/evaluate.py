@@ -57,7 +57,8 @@ def evaluate(
     check_enough_measured(sum(p["measured_return"] is not None for p in policies), config.folds)  # before any read
     catalog = Catalog(store)
     configured = [PsiLabel.parse(key) for key in features]  # encoders no longer configured: out
-    snapshot = read_snapshot(catalog, setting, catalog_key, policies, configured, config.answer, complete=True)
+    snapshot = read_snapshot(catalog, setting, catalog_key, policies, configured, config.answer, complete=True,
+                             action_error=config.action_error)
     labels = [label for label in sorted(configured) if label.row in snapshot.psi_rows]
     if evaluation.get("offline", True) and labels:
         snapshot = with_estimates(snapshot, offline_estimates(store, dataset, features, labels, snapshot, gamma))

@@ -12,7 +12,7 @@ import numpy as np
 
 from pi2vec_core.ranking import RankedPolicy, SelectionConfig
 from pi2vec_core.setting import SettingSnapshot, next_in_setting, rank_setting, snapshot_of
-from pi2vec_core.study import PsiLabel, StudyConfig
+from pi2vec_core.study import DEFAULT_ACTION_ERROR, PsiLabel, StudyConfig
 from pi2vec_core.uncertainty import pooled_episode_variance
 from storage.catalog import Catalog
 
@@ -46,7 +46,7 @@ def ranking_inputs(catalog_key: str, labels: list[str], policy_ids: list[str], s
 
 
 def read_snapshot(catalog: Catalog, task: str, catalog_key: str, policies: list[dict], labels: list[PsiLabel],
-                  answer: str, complete: bool) -> SettingSnapshot:
+                  answer: str, complete: bool, action_error: str = DEFAULT_ACTION_ERROR) -> SettingSnapshot:
     """The one reader of a setting's snapshot, for the evaluate task and for rank / next / measure.
 
     Args:
@@ -58,6 +58,8 @@ def read_snapshot(catalog: Catalog, task: str, catalog_key: str, policies: list[
         policies but not others (the evaluate task); else leave that representation out (a re-ranking
         of an older run's setting). Action MSE, which older catalogs lack, is used only when every
         policy has it.
+      action_error: "time-weighted": the weighted error too, where every policy has it (the answer
+        then ranks by its order); "plain": the plain error only (``StudyConfig.action_error``).
     """
     ids = [p["policy_id"] for p in policies]
     psi = catalog.psi_vectors(catalog_key, ids)
@@ -81,7 +83,7 @@ def read_snapshot(catalog: Catalog, task: str, catalog_key: str, policies: list[
         raise ValueError(f"no stored representation for {[p['name'] for p in policies]}: rerun with --refresh to "
                          "rebuild the catalog")
     error = matrix(baselines.get("action_mse"), False)
-    weighted = matrix(baselines.get("action_mse_weighted"), False)
+    weighted = matrix(baselines.get("action_mse_weighted"), False) if action_error == "time-weighted" else None
     fqe = matrix(baselines.get("fqe"), complete)
     counts, means, variance = measurement_evidence(catalog, task, policies)
     return snapshot_of(task, ids, [p["name"] for p in policies], counts, means, variance, actions, stored, answer,
@@ -98,7 +100,8 @@ def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> t
 
 
 # What a run recorded before a study field existed did: re-ranking it keeps that run's choices.
-STUDY_FIELDS_BEFORE = {"inner_repeats": 1, "prefer_estimates": False, "inner_criterion": "regret_at_1"}
+STUDY_FIELDS_BEFORE = {"inner_repeats": 1, "prefer_estimates": False, "inner_criterion": "regret_at_1",
+                       "action_error": "plain"}
 
 
 def recorded_study(fields: dict) -> StudyConfig:
@@ -118,7 +121,8 @@ def load_state(catalog: Catalog, run_id: str, answer: str | None = None) -> Sett
     policies = [by_id[i] for i in ids if i in by_id and by_id[i]["status"] == "ok"]
     study = recorded_study({**inputs["study"], **({"answer": answer} if answer else {})})
     snapshot = read_snapshot(catalog, task, inputs["catalog_key"], policies,
-                             [PsiLabel.parse(key) for key in inputs["labels"]], study.answer, complete=False)
+                             [PsiLabel.parse(key) for key in inputs["labels"]], study.answer, complete=False,
+                             action_error=study.action_error)
     return SettingState(run_id, snapshot, study, SelectionConfig(**inputs["selection"]))
 
 

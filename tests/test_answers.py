@@ -151,6 +151,9 @@ def test_the_pooled_criterion_picks_the_best_pooled_score_and_keeps_an_estimate_
     with pytest.raises(ValueError, match="evaluation.inner_criterion='mse'"):
         EvaluationConfig(inner_criterion="mse")
     assert EvaluationConfig(inner_criterion="pooled").study.inner_criterion == "pooled"
+    assert StudyConfig().action_error == "time-weighted" and EvaluationConfig(action_error="plain").study.action_error == "plain"
+    with pytest.raises(ValueError, match=r"evaluation.action_error='mse': choose one of \['time-weighted', 'plain'\]"):
+        EvaluationConfig(action_error="mse")
 
 
 def test_run_study_adds_the_answer_row_and_ranking_uses_the_joined_representation():

@@ -212,6 +212,15 @@ def test_train_psi_fqe_aggregate_evaluate_report(store, dataset, zoo, files, fea
     assert not any(name.endswith(" + action MSE") for name in names if not name.startswith(("GP on", "jackknife on")))
     state = load_state(catalog, "run-2b")
     assert "π2vec state ⊕ Actions + action MSE" in state.snapshot.candidates
+    # the time-weighted error's order is the candidate (the default); with action_error = "plain" the plain one's
+    assert "time-weighted action MSE (its order)" in state.snapshot.candidates
+    catalog.start_run("run-2c", {}, "drawer-open-v3")
+    plain = evaluate.fn(store, "run-2c", "drawer-open-v3", dataset, dataset.key, policies, labels,
+                        {"folds": 2, "repeats": 2, "seed": 0, "alpha": 1.0, "offline": False,
+                         "action_error": "plain"}, 0.99)
+    plain_rows = [row["representation"] for row in plain["rows"]]
+    assert "action MSE (no fit)" in plain_rows and "time-weighted action MSE (no fit)" not in plain_rows
+    assert "action MSE (its order)" in load_state(catalog, "run-2c").snapshot.candidates
     assert averaged["ranked_with"] in state.snapshot.candidates
     # here an averaged candidate ranks: its intervals, and their held-out check, are the jackknife's
     assert averaged["ranked_with"].endswith(" + action MSE") and averaged["ranking"][0]["predictor"] == "anchored"
@@ -254,4 +263,5 @@ def test_a_run_recorded_before_the_inner_cv_fields_is_re_ranked_as_it_was():
     old = recorded_study(before)  # ranking_inputs of a run from before 2026-12-23's fields
     assert (old.inner_repeats, old.prefer_estimates, old.answer) == (1, False, "best-joined")
     assert old.inner_criterion == "regret_at_1"  # and before 2026-12-24's
+    assert old.action_error == "plain"  # it ranked by the plain error's order
     assert recorded_study(dataclasses.asdict(StudyConfig())) == StudyConfig()  # a run of today keeps today's
