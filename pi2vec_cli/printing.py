@@ -55,7 +55,7 @@ def print_ranking(ranking: list[dict]) -> None:
     from pi2vec_core.ranking import INTERVAL_SOURCES
 
     ordered_by = {"gp": "the GP mean", "estimate": "the estimate's own order",
-                  "anchored": "its prediction averaged with action MSE's order"}.get(ranking[0].get("predictor"),
+                  "anchored": "its prediction averaged with the action error's order"}.get(ranking[0].get("predictor"),
                                                                                      "ridge regression")
     interval_of = {"estimate": "the line's", "anchored": "the leave-one-out (jackknife)"}.get(
         ranking[0].get("predictor"), "GP mean and")

@@ -64,7 +64,8 @@ def demonstrator_change_weights(dataset_actions: np.ndarray, episode_ids: np.nda
     """[R] the weight of each of ``rows``' steps: how fast the demonstrator's logged actions change
     there, the mean of ‖a_t − a_{t−1}‖ and ‖a_{t+1} − a_t‖ over the neighbours in the same episode
     (and in ``rows``), plus 1% of the mean change between neighbours so that no step weighs 0 (with no
-    change at all every step weighs alike)."""
+    change at all every step weighs alike). Consecutive rows of an episode in ``rows`` are taken as
+    consecutive steps: ``demonstration_rows`` leaves out only an episode's last row."""
     actions = np.asarray(dataset_actions, dtype=np.float64)[rows]
     episodes = np.asarray(episode_ids)[rows]
     if len(actions) == 0:

@@ -205,8 +205,9 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     Without any Ψ, or without Actions where the rule needs it, the pool falls back to what exists
     (Actions alone when there is no Ψ). The WITH_ESTIMATES rules add the ESTIMATE_ORDERS columns of
     the estimates present (from their fitted 1-d rows). "best-averaged-with-action-mse" is
-    "best-of-all-with-estimates" with every candidate but the estimates' orders averaged with action
-    MSE's order (``with_anchored``); without action MSE it is "best-of-all-with-estimates"."""
+    "best-of-all-with-estimates" with every candidate but the estimates' orders averaged with the action
+    error's order (the time-weighted one's where it is there, ``with_anchored``); without action MSE it is
+    "best-of-all-with-estimates"."""
     if answer not in ANSWERS:
         raise ValueError(f"answer={answer!r}: choose one of {sorted(ANSWERS)}")
     fitted, new = dict(fitted), dict(new)
@@ -221,8 +222,10 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     orders: tuple[str, ...] = ()
     if answer in WITH_ESTIMATES:
         for name, (column, sign) in ESTIMATE_ORDERS.items():
-            replacement = REPLACED_ORDERS.get(name)
-            if column in fitted and not (replacement and ESTIMATE_ORDERS[replacement][0] in fitted):
+            if column not in fitted or (new and name in REPLACED_ORDERS.values() and column not in new):
+                continue  # a replacement ranks the new policies too, or stays out
+            replaced_by = ESTIMATE_ORDERS[REPLACED_ORDERS[name]][0] if name in REPLACED_ORDERS else None
+            if replaced_by not in fitted or (new and replaced_by not in new):
                 fitted[name] = sign * fitted[column]
                 if column in new:
                     new[name] = sign * new[column]

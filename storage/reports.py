@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from pi2vec_core.evaluation import METRICS  # noqa: E402
 from pi2vec_core.reporting import HEADERS as METRIC_HEADERS  # noqa: E402
 from pi2vec_core.ranking import INTERVAL_SOURCES  # noqa: E402
-from pi2vec_core.study import ESTIMATE_ORDERS, WEIGHTED_ACTION_MSE  # noqa: E402
+from pi2vec_core.study import ESTIMATE_ORDERS, WEIGHTED_ACTION_MSE, is_anchored  # noqa: E402
 from storage.files import atomic_file  # noqa: E402
 
 HEADERS = tuple((metric, METRIC_HEADERS[metric]) for metric in METRICS)
@@ -87,14 +87,16 @@ def predictor_phrase(configured: str, ranking: list[dict], ranked_with: str = ""
     used = ranking[0].get("predictor", configured) if ranking else configured
     if ranked_with in ESTIMATE_ORDERS:
         used = "estimate"
+    elif is_anchored(ranked_with):
+        used = "anchored"
     if used == "gp":
         return "the GP's posterior mean"
     if used == "estimate":
         return ("the estimate's own order (a line with a non-negative slope puts it in returns; the intervals are "
                 "that line's)")
     if used == "anchored":
-        return ("the mean of its ridge's prediction and action MSE's order (a line with a non-negative slope puts "
-                "it in returns); the intervals are the averaged fit's leave-one-out (jackknife) ones")
+        return ("the mean of its ridge's prediction and the action error's order (a line with a non-negative slope "
+                "puts it in returns); the intervals are the averaged fit's leave-one-out (jackknife) ones")
     if configured == "gp":
         return ("ridge regression: the GP mean was not used, as on the measured policies it predicted no better "
                 "than the ridge left-one-out, or its noise term explains most of their variance "

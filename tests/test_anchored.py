@@ -117,7 +117,9 @@ def test_where_psi_and_action_mse_each_see_half_the_return_the_rule_ranks_by_the
     assert [p.index for p in picks][:1] == [24 + answer.ranked[0].index]
     entry = {"predictor": "anchored", "gp_mean": 1.0, "gp_low": 0.0, "gp_high": 2.0}
     assert interval_cell(entry) == "jackknife 1.0 [0.0, 2.0]"
-    assert "the mean of its ridge's prediction and action MSE's order" in predictor_phrase("gp", [entry])
+    assert "the mean of its ridge's prediction and the action error's order" in predictor_phrase("gp", [entry])
+    # with every policy measured there is no ranking entry: the chosen candidate's name says what predicts
+    assert "(jackknife)" in predictor_phrase("gp", [], "π2vec state" + ANCHORED)
     assert "(jackknife)" in predictor_phrase("gp", [entry])
 
 

@@ -440,3 +440,9 @@ def test_where_the_time_weighted_error_exists_the_answer_ranks_by_its_order_and_
                            {PsiLabel("random", "phi"): psi}, "best-averaged-with-action-mse", action_error=error,
                            weighted_action_error=weighted)
     np.testing.assert_allclose(averaged.representations["π2vec random" + ANCHORED][:, -1], -np.log(weighted))
+    # new policies without the weighted error (through the API): the plain order ranks them, not a KeyError
+    fitted = {ACTIONS: actions[:8], ACTION_MSE_FIT: np.log(error[:8])[:, None],
+              WEIGHTED_ACTION_MSE_COLUMN: np.log(weighted[:8])[:, None]}
+    _, new_rows, pool = answer_pool(fitted, {ACTIONS: actions[8:], ACTION_MSE_FIT: np.log(error[8:])[:, None]}, (),
+                                    "best-with-estimates")
+    assert pool == (ACTIONS, ACTION_MSE_ORDER) and ACTION_MSE_ORDER in new_rows
