@@ -1,7 +1,7 @@
 """Answer rules and the inner CV's partitions, side by side on stored runs (evaluation only).
 
     .venv/bin/python bench/inner_repeats.py [--variants best-with-estimates:1 best-with-estimates:10]
-                                            [--split inner|prefer|pooled|fresh] [--settings pi2vec-store:assembly-v3 ...]
+                                            [--split inner|prefer|pooled|anchored|fresh] [--settings pi2vec-store:assembly-v3 ...]
 
 Reads each setting's newest completed run from its store (read-only: the Ψ, Actions, action MSE, FQE
 and measured returns the run left; nothing is trained) and runs the study once per variant
@@ -15,7 +15,9 @@ no more settings ("Plain Actions and plain Ψ in the answer's pool": --variants
 best-with-estimates:10 best-of-all-with-estimates:10; "Keep the team's own estimate unless another
 candidate clearly beats it": --split prefer --variants best-of-all-with-estimates:10
 best-of-all-with-estimates:10:prefer; "Judge each candidate on all its training policies at once":
---split pooled --variants best-of-all-with-estimates:10:prefer best-of-all-with-estimates:10:prefer:pooled).
+--split pooled --variants best-of-all-with-estimates:10:prefer best-of-all-with-estimates:10:prefer:pooled;
+"An answer that adds to the validation error": --split anchored --variants
+best-of-all-with-estimates:10:prefer:pooled best-averaged-with-action-mse:10:prefer:pooled).
 """
 
 from __future__ import annotations
