@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO / "bench"))
 from inner_repeats import CORNER3, cell, failures, load_setting  # noqa: E402
 
 from pi2vec_core.action_error import (action_error_representation, action_mse, demonstration_rows,  # noqa: E402
-                                      weighted_action_mse)
+                                      demonstrator_change_weights, weighted_action_mse)
 from pi2vec_core.study import (ACTION_MSE, ACTION_MSE_FIT, ACTIONS, DEFAULT_ANSWER, FQE, FQE_FIT,  # noqa: E402
                                WEIGHTED_ACTION_MSE, WEIGHTED_ACTION_MSE_COLUMN, StudyConfig, answer_pool, answer_row,
                                run_study)
@@ -67,7 +67,8 @@ def setting_errors(store: Path, snapshot) -> tuple[np.ndarray, np.ndarray]:
         actions = [read_matrix(f[0], "action") for f in files]
         plain = np.array([action_mse(a, steps["action"], rows) for a in actions])
         if np.allclose(plain, stored, rtol=1e-5):
-            weighted = np.array([weighted_action_mse(a, steps["action"], steps["episode"], rows) for a in actions])
+            weights = demonstrator_change_weights(steps["action"], steps["episode"], rows)
+            weighted = np.array([weighted_action_mse(a, steps["action"], rows, weights) for a in actions])
             return plain, weighted
     raise SystemExit(f"{store}: no dataset whose stored actions give the run's action MSE {stored.tolist()}")
 

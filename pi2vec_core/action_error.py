@@ -48,6 +48,11 @@ def action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, rows: np
       dataset_actions: [T, A] the logged actions.
       rows: [T] bool, e.g. ``demonstration_rows``.
     """
+    return float(np.mean(step_errors(policy_actions, dataset_actions, rows)))
+
+
+def step_errors(policy_actions: np.ndarray, dataset_actions: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """[R] the squared action error of each of ``rows``' steps, averaged over action dimensions."""
     check_rank("policy_actions", policy_actions, 2)
     if policy_actions.shape != dataset_actions.shape:
         raise ValueError(f"policy_actions {policy_actions.shape} and dataset_actions {dataset_actions.shape} differ: "
@@ -56,8 +61,8 @@ def action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, rows: np
     if not rows.any():
         raise ValueError("no dataset row is a demonstration step: mark demonstrations with whole episodes")
     check_finite("policy_actions", policy_actions[rows])
-    error = policy_actions[rows].astype(np.float64) - dataset_actions[rows].astype(np.float64)
-    return float(np.mean(error**2))
+    error = policy_actions[rows].astype(np.float64) - np.asarray(dataset_actions, dtype=np.float64)[rows]
+    return np.mean(error**2, axis=1)
 
 
 def demonstrator_change_weights(dataset_actions: np.ndarray, episode_ids: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -80,17 +85,15 @@ def demonstrator_change_weights(dataset_actions: np.ndarray, episode_ids: np.nda
     return weights + (0.01 * mean_change if mean_change > 0 else 1.0)
 
 
-def weighted_action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, episode_ids: np.ndarray,
-                        rows: np.ndarray) -> float:
-    """``action_mse`` with each step weighted by ``demonstrator_change_weights``: the error where the
-    demonstrator acts (changes its action) counts more than where it holds still. Lower is better.
+def weighted_action_mse(policy_actions: np.ndarray, dataset_actions: np.ndarray, rows: np.ndarray,
+                        weights: np.ndarray) -> float:
+    """``action_mse`` with each step weighted: with ``demonstrator_change_weights`` (computed once per
+    dataset, for every policy), the error where the demonstrator acts (changes its action) counts more
+    than where it holds still. Lower is better.
 
-    Args: as ``action_mse``, and episode_ids: [T] each row's episode (rows of an episode in order)."""
-    action_mse(policy_actions, dataset_actions, rows)  # the same checks
-    rows = np.asarray(rows, bool)
-    weights = demonstrator_change_weights(dataset_actions, episode_ids, rows)
-    error = policy_actions[rows].astype(np.float64) - np.asarray(dataset_actions, dtype=np.float64)[rows]
-    return float(np.sum(weights * np.mean(error**2, axis=1)) / np.sum(weights))
+    Args: as ``action_mse``, and weights: [R] one per row of ``rows``."""
+    errors = step_errors(policy_actions, dataset_actions, rows)
+    return float(np.sum(weights * errors) / np.sum(weights))
 
 
 def action_error_representation(mse: np.ndarray) -> np.ndarray:

@@ -222,14 +222,13 @@ def answer_pool(fitted: Mapping[str, np.ndarray], new: Mapping[str, np.ndarray],
     orders: tuple[str, ...] = ()
     if answer in WITH_ESTIMATES:
         for name, (column, sign) in ESTIMATE_ORDERS.items():
-            if column not in fitted or (new and name in REPLACED_ORDERS.values() and column not in new):
-                continue  # a replacement ranks the new policies too, or stays out
-            replaced_by = ESTIMATE_ORDERS[REPLACED_ORDERS[name]][0] if name in REPLACED_ORDERS else None
-            if replaced_by not in fitted or (new and replaced_by not in new):
+            # a replacement must rank the new policies too, else the order it replaces stays
+            if column in fitted and not (new and name in REPLACED_ORDERS.values() and column not in new):
                 fitted[name] = sign * fitted[column]
                 if column in new:
                     new[name] = sign * new[column]
                 orders += (name,)
+        orders = tuple(name for name in orders if REPLACED_ORDERS.get(name) not in orders)
     pool = {"best-phi": psi_names, "best-phi-or-actions": psi_names + actions, "best-joined": joins or psi_names,
             "best-of-all": psi_names + actions + joins, "best-with-baselines": (joins or psi_names) + baselines,
             "best-with-estimates": (joins or psi_names or fallback) + orders,

@@ -13,7 +13,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from pi2vec_core.aggregate import sample_canonical_states
-from pi2vec_core.action_error import action_mse, demonstration_rows, weighted_action_mse
+from pi2vec_core.action_error import action_mse, demonstration_rows, demonstrator_change_weights, weighted_action_mse
 from pi2vec_core.encoders import StateStatistics
 from pi2vec_domains.policies import PROBE_BATCH
 from pi2vec_domains.registry import load_policy
@@ -137,6 +137,7 @@ def aggregate(store: str, dataset_key: str, dataset: DatasetRef, canonical: dict
     except ValueError as error:
         raise ValueError(f"evaluation.demonstrations (or the dataset's mark): {error}: list episodes the dataset "
                          "has") from None
+    weights = demonstrator_change_weights(steps["action"], steps["episode"], demo_rows)
     psi, baselines = [], []
     for branch in branches:
         pid = branch.policy_id
@@ -148,7 +149,7 @@ def aggregate(store: str, dataset_key: str, dataset: DatasetRef, canonical: dict
         baselines.append((pid, "actions", vector.tolist()))
         baselines.append((pid, "action_mse", [action_mse(policy_actions, steps["action"], demo_rows)]))
         baselines.append((pid, "action_mse_weighted",
-                          [weighted_action_mse(policy_actions, steps["action"], steps["episode"], demo_rows)]))
+                          [weighted_action_mse(policy_actions, steps["action"], demo_rows, weights)]))
         if branch.fqe is not None:
             baselines.append((pid, "fqe", [branch.fqe]))
     Catalog(store).upsert_representations(dataset_key, psi, baselines)

@@ -56,17 +56,19 @@ def test_step_weights_are_the_demonstrators_mean_action_change_to_its_neighbours
     rows = demonstration_rows(episodes, is_last, None, None)
     # changes between neighbours in an episode: 1, 2, 0 (episode 0) and 0 (episode 1); their mean 0.75
     expected = np.array([1.0, 1.5, 1.0, 0.0, 0.0, 0.0]) + 0.01 * 0.75
-    np.testing.assert_allclose(demonstrator_change_weights(logged, episodes, rows), expected)
+    weights = demonstrator_change_weights(logged, episodes, rows)
+    np.testing.assert_allclose(weights, expected)
     # the weighted error by hand: the squared error of each step, weighted
     policy = np.array([[1.0], [1.0], [1.0], [1.0], [0.0], [5.0], [7.0], [0.0]])
     squared = np.array([1.0, 0.0, 4.0, 4.0, 0.0, 4.0])
-    assert weighted_action_mse(policy, logged, episodes, rows) == pytest.approx(
+    assert weighted_action_mse(policy, logged, rows, weights) == pytest.approx(
         np.sum(expected * squared) / np.sum(expected))
     # a step where the demonstrator holds still counts less than one where it acts; the plain error
     # counts them alike
-    assert weighted_action_mse(policy, logged, episodes, rows) < action_mse(policy, logged, rows)
+    assert weighted_action_mse(policy, logged, rows, weights) < action_mse(policy, logged, rows)
     # no change at all: every step weighs alike, and the weighted error is the plain one
     still = np.full_like(logged, 2.0)
-    assert weighted_action_mse(policy, still, episodes, rows) == pytest.approx(action_mse(policy, still, rows))
+    alike = demonstrator_change_weights(still, episodes, rows)
+    assert weighted_action_mse(policy, still, rows, alike) == pytest.approx(action_mse(policy, still, rows))
     with pytest.raises(ValueError, match="no dataset row"):
-        weighted_action_mse(policy, logged, episodes, np.zeros(8, bool))
+        weighted_action_mse(policy, logged, np.zeros(8, bool), np.zeros(0))
