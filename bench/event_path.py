@@ -1,13 +1,14 @@
 """Landing to ranking: a checkpoint renamed into the watched folder, until its predicted rank is in DuckDB.
 
     .venv/bin/python bench/event_path.py [--config configs/quickstart.toml] [--landings 2]
-                                         [--modes resident process-per-run] [--from-store DIR]
+                                         [--modes resident process-per-run resident-watch] [--from-store DIR]
                                          [--serve-log FILE]
 
 Runs what production runs, each as its own process: a local Prefect server, `pi2vec serve`
 (the event-triggered deployment) and `pi2vec watch` on a folder, over a store that already
 ran the config; `serve` as the resident evaluator and with a process per run (Prefect's
-runner), one after the other on the same store, so the two are measured side by side. Each landing is broken down by the timestamps the parts leave: the watcher's
+runner), one after the other on the same store, so the two are measured side by side; `resident-watch`
+is `serve --watch` on the folder, with no `watch` process: the evaluator creates each landing's run. Each landing is broken down by the timestamps the parts leave: the watcher's
 "landed" line, the flow run's creation, start and end on the server, and the first moment
 the new checkpoint's prediction can be read from DuckDB.
 """
@@ -85,15 +86,19 @@ READY = ("Your deployments are being served", "resident evaluator serving")  # P
 def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[dict]:
     """Start `pi2vec serve` (in ``mode``) and `pi2vec watch`, land ``args.landings`` checkpoints one after
     another, and return each landing's phases; both processes are stopped after."""
-    flag = ["--process-per-run"] if mode == "process-per-run" else []
+    flag = {"process-per-run": ["--process-per-run"], "resident-watch": ["--watch", str(landing)]}.get(mode, [])
     serving = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "serve", *common, *flag], cwd=REPO, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    interval = [] if args.watch_interval is None else ["--interval", str(args.watch_interval)]
-    watching = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "watch", str(landing), "--store", str(store),
-                                 *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    serve_log = TimestampedLines(serving)
+    processes, watch_log = [serving], serve_log  # resident-watch: the evaluator logs each landing itself
+    if mode != "resident-watch":
+        interval = [] if args.watch_interval is None else ["--interval", str(args.watch_interval)]
+        watching = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "watch", str(landing), "--store", str(store),
+                                     *interval], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        processes.append(watching)
+        watch_log = TimestampedLines(watching)
     rows = []
-    serve_log, watch_log = TimestampedLines(serving), TimestampedLines(watching)
     try:
         wait_for(lambda: watch_log.first("watching"), 120, "the watcher", interval=0.2)
         wait_for(lambda: any(serve_log.first(line) for line in READY), 180, "the served deployments")
@@ -117,7 +122,7 @@ def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[d
                          "flow run (start → end)": ended - started})
             print(f"{name}: landing to ranking {ranked - landed:.1f} s", flush=True)
     finally:
-        for process in (serving, watching):
+        for process in processes:
             stop(process)
         if args.serve_log is not None:
             with args.serve_log.open("a") as out:
@@ -130,7 +135,9 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=REPO / "configs" / "quickstart.toml")
     parser.add_argument("--landings", type=int, default=2, help="checkpoints landed one after another, per mode")
     parser.add_argument("--modes", nargs="+", default=["resident", "process-per-run"],
-                        choices=["resident", "process-per-run"], help="`pi2vec serve` modes, run one after the other")
+                        choices=["resident", "process-per-run", "resident-watch"],
+                        help="`pi2vec serve` modes, run one after the other (resident-watch: `serve --watch`, "
+                             "no watcher process and no event trigger)")
     parser.add_argument("--watch-interval", type=float, default=None, help="`pi2vec watch --interval` (default: its own)")
     parser.add_argument("--settle", type=float, default=0.0,
                         help="seconds to wait before each landing (after the evaluator is up, after the last run): "

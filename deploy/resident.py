@@ -7,6 +7,11 @@ docs/BENCHMARKS.md). Here the process that registered them claims each due run (
 Pending, as the runner does) and executes it with Prefect's own flow engine in this process:
 the dashboard shows the same flow runs, states and logs, the cache is the same, and the imports
 are paid once. One run at a time: they share the store.
+
+With a watched directory (`pi2vec serve --watch DIR`), the same process also scans it and, for each
+checkpoint that lands, creates the "checkpoint landed" deployment's flow run itself and runs it at
+once: no event travels through the server's trigger, whose backlog after a run cost 0-6 s of the
+landing-to-rank path (docs/BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import datetime
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from prefect import get_client
 from prefect.exceptions import Abort
@@ -23,6 +29,7 @@ from prefect.states import Pending
 from prefect.utilities.engine import propose_state_sync
 
 from deploy.serve import POLL_SECONDS, build_deployments, on_checkpoint
+from deploy.watch import CheckpointWatcher
 from flows.pipeline import pipeline
 from tasks.training_processes import start_training_processes, use_training_processes
 
@@ -63,16 +70,38 @@ def run_due(client, flows: dict) -> int:
     return ran
 
 
+def create_landed_runs(client, watcher: CheckpointWatcher, deployment_id) -> int:
+    """A flow run of ``deployment_id`` (the "checkpoint landed" one) for each checkpoint the watcher
+    finds landed since its last scan, due now; returns how many were created."""
+    landed = watcher.scan()
+    for item in landed:
+        flow_run = client.create_flow_run_from_deployment(
+            deployment_id, parameters={"checkpoint": str(item.path.resolve())}, name=f"landed-{item.path.stem}",
+            tags=["pi2vec.checkpoint.landed"])
+        logger.info("landed: %s (%s) -> flow run %s", item.path, item.sha256[:12], flow_run.name)
+    return len(landed)
+
+
+def watcher_for(directory: str | Path | None, store: str) -> CheckpointWatcher | None:
+    """The watcher of ``directory`` (None: no directory), with `pi2vec watch`'s state file in the store."""
+    return None if directory is None else CheckpointWatcher(directory, Path(store) / "watch-state.json")
+
+
 def serve_resident(config_path: str, store: str, reports_root: str | None, interval: float | None = None,
                    cron: str | None = None, poll_seconds: float = POLL_SECONDS,
-                   keep_going: Callable[[], bool] = lambda: True) -> None:
-    """Register the deployments, then run what they schedule or trigger until ``keep_going()`` is false
-    (or the process is stopped)."""
+                   keep_going: Callable[[], bool] = lambda: True, watch: str | Path | None = None) -> None:
+    """Register the deployments, then run what they schedule or trigger (and, with ``watch``, what lands
+    in that directory) until ``keep_going()`` is false (or the process is stopped)."""
+    watcher = watcher_for(watch, store)  # a missing directory fails before anything is registered
     flows = register(config_path, store, reports_root, interval, cron)
+    landed_deployment = next(i for i, fn in flows.items() if fn is on_checkpoint)
     use_training_processes()
     start_training_processes()  # warm before the first landing: its ψ would wait for the workers' imports
-    logger.info("resident evaluator serving %d deployments; polling every %.1f s", len(flows), poll_seconds)
+    logger.info("resident evaluator serving %d deployments; polling every %.1f s%s", len(flows), poll_seconds,
+                f"; watching {watch}" if watcher else "")
     with get_client(sync_client=True) as client:
         while keep_going():
+            if watcher is not None:
+                create_landed_runs(client, watcher, landed_deployment)
             if not run_due(client, flows):
                 time.sleep(poll_seconds)

@@ -607,6 +607,9 @@ def serve(
     process_per_run: bool = typer.Option(False, "--process-per-run",
                                          help="run each flow run in a new process (Prefect's runner) instead of "
                                               "this warm one"),
+    watch_directory: Path = typer.Option(None, "--watch",
+                                         help="also watch this directory for new checkpoints and run each one's "
+                                              "flow run at once (no `pi2vec watch` and no event trigger needed)"),
 ):
     """Serve the deployments: scheduled re-rank + run on each "checkpoint landed" event (needs a server).
 
@@ -620,9 +623,15 @@ def serve(
         raise typer.Exit(2)
     try:
         store = store or default_store()
-        serving = serve_pipeline if process_per_run else serve_resident
-        serving(str(checked_config(config)), str(store), str(reports_root(store, reports)), interval, cron, poll)
-    except ValueError as error:
+        arguments = (str(checked_config(config)), str(store), str(reports_root(store, reports)), interval, cron, poll)
+        if process_per_run:
+            if watch_directory is not None:
+                raise ValueError("--watch runs landed checkpoints in this process: leave out --process-per-run, "
+                                 "or run `pi2vec watch` beside it")
+            serve_pipeline(*arguments)
+        else:
+            serve_resident(*arguments, watch=watch_directory)
+    except (ValueError, FileNotFoundError) as error:
         raise typer.BadParameter(str(error)) from None
 
 

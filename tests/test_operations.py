@@ -17,7 +17,7 @@ from prefect import flow
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import DeploymentFilter, DeploymentFilterName
 
-from deploy.resident import run_due
+from deploy.resident import create_landed_runs, run_due, watcher_for
 from deploy.server import free_port, stop, wait_for
 from flows.pipeline import pipeline
 from conftest import finished_store, save_checkpoint
@@ -69,6 +69,41 @@ def test_the_resident_evaluator_runs_due_flow_runs_in_its_own_process_and_surviv
         assert client.read_flow_run(good.id).state.is_completed()
         assert client.read_flow_run(bad.id).state.is_failed()
     assert (tmp_path / "good").read_text() == (tmp_path / "bad").read_text() == str(os.getpid())
+
+
+@flow(name="pi2vec-test-landed")
+def landed_probe(checkpoint: str, marker: str) -> str:
+    """Writes the checkpoint it was given and the pid of the process it runs in."""
+    Path(marker).write_text(f"{checkpoint} {os.getpid()}")
+    return checkpoint
+
+
+def test_a_watching_evaluator_runs_each_landed_checkpoint_once_without_an_event(server, tmp_path):
+    deployment_id = landed_probe.to_deployment(name="landed-probe",
+                                               parameters={"checkpoint": "", "marker": str(tmp_path / "ran")}).apply()
+    watched = tmp_path / "landing"
+    watched.mkdir()
+    watcher = watcher_for(watched, str(tmp_path / "store"))
+    flows = {deployment_id: landed_probe}
+    with get_client(sync_client=True) as client:
+        assert create_landed_runs(client, watcher, deployment_id) == 0
+        save_checkpoint(watched / "new.pt.part", seed=5)
+        assert create_landed_runs(client, watcher, deployment_id) == 0  # a temporary name is not a landing
+        os.rename(watched / "new.pt.part", watched / "new.pt")
+        assert create_landed_runs(client, watcher, deployment_id) == 0  # seen once: maybe still being written
+        assert create_landed_runs(client, watcher, deployment_id) == 1  # unchanged across two scans: landed
+        assert run_due(client, flows) == 1
+        assert create_landed_runs(client, watcher, deployment_id) == 0  # announced once
+        shutil.copy(watched / "new.pt", watched / "same-bytes.pt")
+        create_landed_runs(client, watcher, deployment_id)
+        assert create_landed_runs(client, watcher, deployment_id) == 0  # the same content under another name
+        runs = client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployment_id]}))
+    assert [r.name for r in runs] == ["landed-new"] and runs[0].state.is_completed()
+    assert (tmp_path / "ran").read_text() == f"{(watched / 'new.pt').resolve()} {os.getpid()}"
+    # A restarted evaluator reads the store's state file: nothing is run twice.
+    again = watcher_for(watched, str(tmp_path / "store"))
+    again.scan()
+    assert again.scan() == []
 
 
 def test_server_serve_watch_trigger_and_schedule(server, tmp_path, finished_run):
