@@ -98,7 +98,7 @@ def main() -> None:
         started = time.perf_counter()
         act_all(datasets[0], checkpoints, slots, args.batch)
         print(f"{len(checkpoints)} checkpoints, {slots} acting at once, batch {args.batch}: peak {sampler.peak} MiB, "
-              f"wall {time.perf_counter() - started:.1f} s", flush=True)
+              f"wall {time.perf_counter() - started:.1f} s, after {rss_mib()} MiB", flush=True)
 
 
 if __name__ == "__main__":

@@ -55,6 +55,12 @@ def training_seconds(store: Path, setting: str, arm: str) -> float:
 
 def arm_results(store: Path, setting: str, arm: str):
     """Today's default answer evaluated on the arm's newest run of ``setting``: row -> CVResult."""
+    newest_run_is(store, setting, arm)
+    return default_answer(store, *load_setting(str(store), setting, DEFAULT_ANSWER))
+
+
+def newest_run_is(store: Path, setting: str, arm: str) -> None:
+    """Exits unless the newest completed run of ``setting`` in ``store`` is ``arm``'s (bench/team_study.py's names)."""
     from storage.catalog import Catalog
 
     catalog = Catalog.open_existing(store)
@@ -62,7 +68,11 @@ def arm_results(store: Path, setting: str, arm: str):
                                     [catalog.latest_run(setting)])
     if f"-{arm}-" not in Path(config_path).name:
         raise SystemExit(f"{store}: the newest run of {setting} is not the {arm} arm's ({config_path})")
-    snapshot, outer = load_setting(str(store), setting, DEFAULT_ANSWER)
+
+
+def default_answer(store: Path, snapshot, outer: dict):
+    """Today's default answer and every row on ``snapshot``, both action errors recomputed from the
+    store's actions (the runs before the weighted error did not store it): row -> CVResult."""
     plain, weighted = setting_errors(store, snapshot)
     changed = with_errors(snapshot, plain, weighted, DEFAULT_ANSWER)
     unfitted = {name: estimate[changed.measured] for name, estimate in changed.estimates.items()}

@@ -1,0 +1,106 @@
+"""LSTD-Q as the FQE beside the MLP ψ, through today's default answer (issue 22 item 3).
+
+    .venv/bin/python bench/fqe_default.py [--settings task ...]
+
+Each corner3 setting ran an MLP arm (MLP ψ, MLP FQE) and an LSTD arm (LSTD ψ, LSTD-Q FQE) on the same
+logs, zoo and φ (bench/team_study.py). One catalog holds one arm's Ψ and FQE at a time, so each arm's is
+read from the store that kept it: the 12 settings of "The closed-form ψ under today's answer" from
+``bench-store/team-study-corner3-mlp`` (MLP) and ``bench-store/team-study-corner3`` (LSTD); the three new
+ones from ``bench-store/team-study-corner3`` (MLP, run last) and ``bench-store/team-study-corner3-lstd``
+(its catalog copied after the LSTD arm). Read-only. For each setting, today's default answer on the MLP
+arm as it is, and the challenger: the same with LSTD-Q's FQE in place of the MLP FQE (its order and its
+fitted row). Prints both, the FQE rows and the baselines, then the decision written in docs/RESULTS.md
+before the numbers ("LSTD-Q as the FQE beside the MLP ψ"): LSTD-Q becomes the default FQE if the
+challenger's mean ρ − regret@1 over the DECIDE settings is at least the default's and it is below the best
+of Actions, action MSE (plain, no fit) and the MLP FQE beyond its interval on no more of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+from inner_repeats import cell, load_setting  # noqa: E402
+from psi_default import TASKS as SEEN, as_rows, default_answer, newest_run_is, setting_name  # noqa: E402
+from team_study import below_baselines  # noqa: E402
+
+from pi2vec_core.study import ACTION_MSE, ACTIONS, DEFAULT_ANSWER, FQE, FQE_FIT, answer_row  # noqa: E402
+
+LIVE, MLP_COPY, LSTD_COPY = (Path(f"bench-store/team-study-corner3{suffix}") for suffix in ("", "-mlp", "-lstd"))
+DECIDE = ("window-close", "dial-turn", "button-press-topdown")
+REPORT = SEEN["decide"] + SEEN["report"]
+
+
+def stores(task: str) -> tuple[Path, Path]:
+    """(the store holding the MLP arm's Ψ and FQE, the one holding the LSTD arm's) for ``task``."""
+    return (LIVE, LSTD_COPY) if task in DECIDE else (MLP_COPY, LIVE)
+
+
+def with_fqe_of(snapshot, other):
+    """``snapshot`` with ``other``'s FQE (the same policies) as its estimate and its fitted row."""
+    if snapshot.policy_ids != other.policy_ids:
+        raise SystemExit(f"{snapshot.task}: the two arms' runs hold different policies")
+    return dataclasses.replace(snapshot, representations={**snapshot.representations,
+                                                           FQE_FIT: other.representations[FQE_FIT]},
+                               estimates={**snapshot.estimates, FQE: other.estimates[FQE]})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--settings", nargs="+", help="tasks (default: the decide and report ones)")
+    args = parser.parse_args()
+    answer = answer_row(DEFAULT_ANSWER, "gp")
+    variants = ("default", "LSTD-Q FQE")
+    criteria, failed, reported = ({v: [] for v in variants}, {v: {} for v in variants}, {v: {} for v in variants})
+    print("| setting | role | Actions (tuned) | action MSE (no fit) | FQE (MLP) | FQE (LSTD-Q) | default | "
+          "with LSTD-Q's FQE |\n|---|---|---|---|---|---|---|---|")
+    for role, tasks in (("decide", DECIDE), ("report", REPORT)):
+        for task in tasks:
+            if args.settings and task not in args.settings:
+                continue
+            setting, (mlp_store, lstd_store) = setting_name(task), stores(task)
+            newest_run_is(mlp_store, setting, "mlp")
+            newest_run_is(lstd_store, setting, "lstd")
+            snapshot, outer = load_setting(str(mlp_store), setting, DEFAULT_ANSWER)
+            lstd, _ = load_setting(str(lstd_store), setting, DEFAULT_ANSWER)
+            results = {"default": default_answer(mlp_store, snapshot, outer),
+                       "LSTD-Q FQE": default_answer(mlp_store, with_fqe_of(snapshot, lstd), outer)}
+            bar = as_rows(results["default"], (ACTIONS, ACTION_MSE))
+            bar[f"{FQE} [mlp]"] = as_rows(results["default"], (FQE,))[FQE]
+            for variant, result in results.items():
+                below = below_baselines({**bar, answer: as_rows(result, (answer,))[answer]}, answer, "mlp")
+                if role == "decide":
+                    summary = result[answer].summary
+                    criteria[variant].append(summary["spearman"].mean - summary["regret_at_1"].mean)
+                    if below:
+                        failed[variant][task] = below
+                else:
+                    reported[variant][task] = below
+            default, challenger = results["default"], results["LSTD-Q FQE"]
+            print(f"| {task}@corner3 | {role} | {cell(default[ACTIONS])} | {cell(default[ACTION_MSE])} | "
+                  f"{cell(default[FQE])} | {cell(challenger[FQE])} | {cell(default[answer])} | "
+                  f"{cell(challenger[answer])} |", flush=True)
+    print("\nreport settings (decide nothing): where the answer is below a baseline beyond its interval")
+    for variant in variants:
+        print(f"  {variant}: {({s: b for s, b in reported[variant].items() if b}) or 'none'}")
+    if len(criteria["default"]) < len(DECIDE):
+        print("\ndecision: not every decide setting ran; no decision")
+        return
+    means = {v: float(np.mean(c)) for v, c in criteria.items()}
+    adopted = means["LSTD-Q FQE"] >= means["default"] and len(failed["LSTD-Q FQE"]) <= len(failed["default"])
+    print("\ndecision: mean ρ − regret@1 over the decide settings, and where below a baseline beyond its interval:")
+    for variant in variants:
+        print(f"  {variant}: {means[variant]:.3f}; {failed[variant] or 'none'}")
+    print(f"  chosen: {'LSTD-Q FQE' if adopted else 'the MLP FQE (default)'}")
+
+
+if __name__ == "__main__":
+    main()
