@@ -84,8 +84,9 @@ READY = ("Your deployments are being served", "resident evaluator serving")  # P
 
 
 def land(args, common, env, url, store, landing, mode: str, seed: int) -> list[dict]:
-    """Start `pi2vec serve` (in ``mode``) and `pi2vec watch`, land ``args.landings`` checkpoints one after
-    another, and return each landing's phases; both processes are stopped after."""
+    """Start `pi2vec serve` (in ``mode``) and, unless the mode is resident-watch, `pi2vec watch`; land
+    ``args.landings`` checkpoints one after another and return each landing's phases (resident-watch: the
+    "event" is the evaluator's "landed" line, before it creates the run); the processes are stopped after."""
     flag = {"process-per-run": ["--process-per-run"], "resident-watch": ["--watch", str(landing)]}.get(mode, [])
     serving = subprocess.Popen([sys.executable, "-m", "pi2vec_cli", "serve", *common, *flag], cwd=REPO, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)

@@ -73,13 +73,24 @@ def run_due(client, flows: dict) -> int:
 def create_landed_runs(client, watcher: CheckpointWatcher, deployment_id) -> int:
     """A flow run of ``deployment_id`` (the "checkpoint landed" one) for each checkpoint the watcher
     finds landed since its last scan, due now; returns how many were created."""
-    landed = watcher.scan()
-    for item in landed:
-        flow_run = client.create_flow_run_from_deployment(
-            deployment_id, parameters={"checkpoint": str(item.path.resolve())}, name=f"landed-{item.path.stem}",
-            tags=["pi2vec.checkpoint.landed"])
-        logger.info("landed: %s (%s) -> flow run %s", item.path, item.sha256[:12], flow_run.name)
-    return len(landed)
+    landed = watcher.scan(persist=False)
+    created = 0
+    try:
+        for item in landed:
+            logger.info("landed: %s (%s)", item.path, item.sha256[:12])
+            # the key makes a retried or repeated request return the same run, not a second one
+            flow_run = client.create_flow_run_from_deployment(
+                deployment_id, parameters={"checkpoint": str(item.path.resolve())}, name=f"landed-{item.path.stem}",
+                tags=["pi2vec.checkpoint.landed"], idempotency_key=f"pi2vec.checkpoint.landed.{item.sha256}")
+            logger.info("flow run %s created for %s", flow_run.name, item.path.name)
+            created += 1
+    except Exception as error:  # the server is away: offer the rest again on the next scan, keep serving
+        logger.warning("could not create the flow run of %s (%s): trying again on the next scan",
+                       landed[created].path, error)
+        watcher.forget(landed[created:])
+    if created:
+        watcher.save()
+    return created
 
 
 def watcher_for(directory: str | Path | None, store: str) -> CheckpointWatcher | None:

@@ -46,31 +46,53 @@ class CheckpointWatcher:
         self.state_file = Path(state_file)
         self.pattern = pattern
         self._last_seen: dict[Path, tuple[int, int]] = {}
+        self._hashed: dict[Path, tuple[tuple[int, int], str]] = {}  # a file unchanged since is not hashed again
         self.announced: set[str] = set()
         if self.state_file.is_file():
             self.announced = set(json.loads(self.state_file.read_text()).get("announced", []))
 
-    def scan(self) -> list[Landed]:
-        """New, completely written checkpoints since the last scan (announces each content once)."""
+    def scan(self, persist: bool = True) -> list[Landed]:
+        """New, completely written checkpoints since the last scan (announces each content once).
+        ``persist=False``: the caller saves the state (``save``) once it has acted on them, and
+        ``forget``s those it could not act on, so that the next scan offers them again."""
         landed, current = [], {}
         for path in sorted(self.directory.glob(self.pattern)):
-            if (path.name.startswith(".") or path.name.endswith(TEMPORARY_SUFFIXES) or not path.is_file()
+            if (path.name.startswith(".") or path.name.endswith(TEMPORARY_SUFFIXES)
                     or (self.pattern == PATTERN and path.suffix not in CHECKPOINT_SUFFIXES)):
                 continue
-            stat = path.stat()
-            signature = (stat.st_size, stat.st_mtime_ns)
-            current[path] = signature
-            if stat.st_size == 0 or self._last_seen.get(path) != signature:
-                continue  # still being written (or empty): look again next scan
-            sha = sha256_file(path)
+            try:
+                if not path.is_file():
+                    continue
+                stat = path.stat()
+                signature = (stat.st_size, stat.st_mtime_ns)
+                current[path] = signature
+                if stat.st_size == 0 or self._last_seen.get(path) != signature:
+                    continue  # still being written (or empty): look again next scan
+                hashed = self._hashed.get(path)
+                sha = hashed[1] if hashed and hashed[0] == signature else sha256_file(path)
+            except OSError:  # moved or deleted between the listing and the read: not landed
+                current.pop(path, None)
+                continue
+            self._hashed[path] = (signature, sha)
             if sha in self.announced:
                 continue
             self.announced.add(sha)
             landed.append(Landed(path, sha))
         self._last_seen = current
-        if landed:
-            write_json(self.state_file, {"announced": sorted(self.announced)})
+        self._hashed = {p: h for p, h in self._hashed.items() if p in current}
+        if landed and persist:
+            self.save()
         return landed
+
+    def forget(self, items: list[Landed]) -> None:
+        """Offer ``items`` again on the next scan (their flow runs could not be created)."""
+        self.announced.difference_update(item.sha256 for item in items)
+
+    def save(self) -> None:
+        """Write the announced contents, merged with what another watcher of the store wrote since."""
+        on_disk = set(json.loads(self.state_file.read_text()).get("announced", [])) if self.state_file.is_file() else set()
+        self.announced |= on_disk
+        write_json(self.state_file, {"announced": sorted(self.announced)})
 
     def run(self, emit: Callable[[Landed], None], interval: float = 2.0, duration: float | None = None,
             max_events: int | None = None) -> int:

@@ -621,6 +621,9 @@ def serve(
         typer.secho("PREFECT_API_URL is not set: start `pi2vec server` and export the URL it prints",
                     fg=typer.colors.RED, err=True)
         raise typer.Exit(2)
+    if watch_directory is not None and not watch_directory.is_dir():
+        raise typer.BadParameter(f"watched directory {watch_directory} does not exist: create it or pass another",
+                                 param_hint="--watch")
     try:
         store = store or default_store()
         arguments = (str(checked_config(config)), str(store), str(reports_root(store, reports)), interval, cron, poll)
@@ -631,7 +634,7 @@ def serve(
             serve_pipeline(*arguments)
         else:
             serve_resident(*arguments, watch=watch_directory)
-    except (ValueError, FileNotFoundError) as error:
+    except ValueError as error:
         raise typer.BadParameter(str(error)) from None
 
 

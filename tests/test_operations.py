@@ -100,10 +100,43 @@ def test_a_watching_evaluator_runs_each_landed_checkpoint_once_without_an_event(
         runs = client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployment_id]}))
     assert [r.name for r in runs] == ["landed-new"] and runs[0].state.is_completed()
     assert (tmp_path / "ran").read_text() == f"{(watched / 'new.pt').resolve()} {os.getpid()}"
-    # A restarted evaluator reads the store's state file: nothing is run twice.
-    again = watcher_for(watched, str(tmp_path / "store"))
-    again.scan()
-    assert again.scan() == []
+
+
+class ServerAwayOnce:
+    """A client whose first flow-run creation fails, as when the server is restarting."""
+
+    def __init__(self, client):
+        self.client, self.failed = client, False
+
+    def create_flow_run_from_deployment(self, *args, **kwargs):
+        if not self.failed:
+            self.failed = True
+            raise ConnectionError("the server is away")
+        return self.client.create_flow_run_from_deployment(*args, **kwargs)
+
+
+def test_a_landing_whose_run_could_not_be_created_is_offered_again_and_not_lost_by_a_restart(server, tmp_path):
+    deployment_id = landed_probe.to_deployment(name="landed-retry",
+                                               parameters={"checkpoint": "", "marker": str(tmp_path / "ran")}).apply()
+    watched, store = tmp_path / "landing", str(tmp_path / "store")
+    watched.mkdir()
+    save_checkpoint(watched / "first.pt", seed=6)
+    watcher = watcher_for(watched, store)
+    with get_client(sync_client=True) as client:
+        away = ServerAwayOnce(client)
+        watcher.scan(persist=False)
+        assert create_landed_runs(away, watcher, deployment_id) == 0 and away.failed  # not created, kept serving
+        assert not (tmp_path / "store" / "watch-state.json").exists()  # so a restart would offer it again
+        assert watcher_for(watched, store).scan() == [] and len(watcher_for(watched, store).announced) == 0
+        assert create_landed_runs(away, watcher, deployment_id) == 1  # offered again on the next scan
+        # Offered twice (a retried POST; a restart after creating, before saving): still one run.
+        restarted = watcher_for(watched, store)
+        restarted.announced.clear()
+        restarted.scan(persist=False)
+        assert create_landed_runs(client, restarted, deployment_id) == 1
+        runs = client.read_flow_runs(deployment_filter=DeploymentFilter(id={"any_": [deployment_id]}))
+    assert len(runs) == 1
+    assert json.loads((tmp_path / "store" / "watch-state.json").read_text())["announced"] == sorted(restarted.announced)
 
 
 def test_server_serve_watch_trigger_and_schedule(server, tmp_path, finished_run):

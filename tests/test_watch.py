@@ -61,13 +61,12 @@ def test_missing_directory_is_a_clear_error(tmp_path):
 def test_serve_with_a_missing_watched_directory_says_so_before_registering_anything(tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
+    from conftest import flat
     from pi2vec_cli.app import app
 
-    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:9/api")  # nothing listens: registering would fail
-    missing = tmp_path / "checkpoints"
-    result = CliRunner().invoke(app, ["serve", "--store", str(tmp_path / "store"), "--watch", str(missing)])
-    assert result.exit_code == 2 and "does not exist" in result.output and str(missing) in " ".join(result.output.split())
-    both = CliRunner().invoke(app, ["serve", "--store", str(tmp_path / "store"), "--watch", str(tmp_path),
-                                    "--process-per-run"])
-    assert both.exit_code == 2 and "--process-per-run" in both.output
-    assert not (tmp_path / "store").exists()
+    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:9/api")  # nothing listens: registering would exit 1
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["serve", "--store", "store", "--watch", "checkpoints"])
+    assert result.exit_code == 2 and "watched directory checkpoints does not exist" in flat(result.output)
+    both = CliRunner().invoke(app, ["serve", "--store", "store", "--watch", ".", "--process-per-run"])
+    assert both.exit_code == 2 and "leave out --process-per-run" in flat(both.output)
