@@ -32,7 +32,8 @@ from inner_repeats import cell, load_setting  # noqa: E402
 from psi_default import TASKS as SEEN, as_rows, default_answer, newest_run_is, setting_name  # noqa: E402
 from team_study import below_baselines  # noqa: E402
 
-from pi2vec_core.study import ACTION_MSE, ACTIONS, DEFAULT_ANSWER, FQE, FQE_FIT, answer_row  # noqa: E402
+from pi2vec_core.study import (ACTION_MSE, ACTIONS, DEFAULT_ANSWER, FQE, FQE_FIT, WEIGHTED_ACTION_MSE,  # noqa: E402
+                               answer_row)
 
 LIVE, MLP_COPY, LSTD_COPY = (Path(f"bench-store/team-study-corner3{suffix}") for suffix in ("", "-mlp", "-lstd"))
 DECIDE = ("window-close", "dial-turn", "button-press-topdown")
@@ -60,8 +61,8 @@ def main() -> None:
     answer = answer_row(DEFAULT_ANSWER, "gp")
     variants = ("default", "LSTD-Q FQE")
     criteria, failed, reported = ({v: [] for v in variants}, {v: {} for v in variants}, {v: {} for v in variants})
-    print("| setting | role | Actions (tuned) | action MSE (no fit) | FQE (MLP) | FQE (LSTD-Q) | default | "
-          "with LSTD-Q's FQE |\n|---|---|---|---|---|---|---|---|")
+    print("| setting | role | Actions (tuned) | action MSE (no fit) | time-weighted (no fit) | FQE (MLP) | FQE (LSTD-Q) | "
+          "default | with LSTD-Q's FQE |\n|---|---|---|---|---|---|---|---|---|")
     for role, tasks in (("decide", DECIDE), ("report", REPORT)):
         for task in tasks:
             if args.settings and task not in args.settings:
@@ -86,7 +87,7 @@ def main() -> None:
                     reported[variant][task] = below
             default, challenger = results["default"], results["LSTD-Q FQE"]
             print(f"| {task}@corner3 | {role} | {cell(default[ACTIONS])} | {cell(default[ACTION_MSE])} | "
-                  f"{cell(default[FQE])} | {cell(challenger[FQE])} | {cell(default[answer])} | "
+                  f"{cell(default[WEIGHTED_ACTION_MSE])} | {cell(default[FQE])} | {cell(challenger[FQE])} | {cell(default[answer])} | "
                   f"{cell(challenger[answer])} |", flush=True)
     print("\nreport settings (decide nothing): where the answer is below a baseline beyond its interval")
     for variant in variants:
