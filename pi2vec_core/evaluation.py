@@ -414,12 +414,14 @@ def select_representation(
     criterion: str = "regret_at_1",
     regressions: Mapping[str, RegressionConfig] | None = None,
     prefer: tuple[str, ...] = (),
+    prefer_margin: float = 1.0,
 ) -> str:
     """The candidate with the best K-fold ``criterion`` on these policies, over ``repeats`` shuffles;
     ``regressions``: name -> the regressor of that candidate, where it is not ``regression``.
 
     ``prefer``: simpler candidates (Breiman's one-standard-error rule): when the best is not one of
-    them, the best of those within one standard error of the best's score is returned instead: its
+    them, the best of those within ``prefer_margin`` standard errors (one by default) of the best's
+    score is returned instead: its
     mean inner regret@1 and the standard error over its inner folds, or with "pooled" its pooled
     score and the standard error over the partitions ("pooled" needs ``repeats`` ≥ 2; with as many
     folds as policies every partition is the same, so there is no margin and only a tie is kept).
@@ -460,7 +462,7 @@ def select_representation(
         return best_name
     # Lower is better on the criterion's own scale: regret@1, or minus the pooled score.
     score, margin = ("pooled", -1.0) if criterion == "pooled" else ("regret_at_1", 1.0)
-    limit = margin * scores[best_name][score] + np.nan_to_num(scores[best_name][f"{score}_se"])
+    limit = margin * scores[best_name][score] + prefer_margin * np.nan_to_num(scores[best_name][f"{score}_se"])
     close = [name for name in names if name in prefer and margin * scores[name][score] <= limit]
     return min(close, key=lambda name: keys[name]) if close else best_name
 
@@ -572,6 +574,7 @@ def best_phi_cross_validate(
     criterion: str = "regret_at_1",
     regressions: Mapping[str, RegressionConfig] | None = None,
     prefer: tuple[str, ...] = (),
+    prefer_margin: float = 1.0,
 ) -> CVResult:
     """BEST-φ: per outer fold, pick the representation with the best inner-CV ``criterion``.
 
@@ -582,7 +585,7 @@ def best_phi_cross_validate(
       representations: name -> [P, D_name], the candidates (e.g. one Ψ per encoder).
       values: [P] returns.
       inner_folds: folds of the inner cross-validation (capped by the training-set size).
-      inner_repeats, criterion, regressions, prefer: see ``select_representation``.
+      inner_repeats, criterion, regressions, prefer, prefer_margin: see ``select_representation``.
 
     Returns:
       CVResult; ``chosen`` lists the representation used in each outer fold.
@@ -600,7 +603,7 @@ def best_phi_cross_validate(
     def predict_fold(train, test):
         name = select_representation(
             {n: r[train] for n, r in representations.items()}, values[train], inner_folds, seed, regression,
-            inner_repeats, criterion, regressions, prefer,
+            inner_repeats, criterion, regressions, prefer, prefer_margin,
         )
         chosen.append(name)
         rep = representations[name]

@@ -87,6 +87,9 @@ DEFAULT_INNER_REPEATS = 10
 # Keep the team's own estimate (an estimate's order) within one standard error of the best candidate:
 # decided on window-open and push @corner3 by the rule written first ("Keep the team's own estimate").
 DEFAULT_PREFER_ESTIMATES = True
+# ... within how many standard errors (Breiman's rule: 1); 2 is pre-registered as a challenger in
+# docs/RESULTS.md ("Keep the validation error's order unless another candidate beats it by two ...").
+DEFAULT_PREFER_MARGIN = 1.0
 # How the answer's inner CV scores a candidate: mean regret@1 over its held-out folds of 2-3 policies, or
 # ρ − regret@1 of each partition's held-out predictions of all the training policies at once ("pooled",
 # decided on the five earlier decide settings by the rule written first: "Judge each candidate on all ...").
@@ -145,7 +148,8 @@ class StudyConfig:
     its predictor (PREDICTORS); ``inner_repeats``: the shuffled partitions each inner-CV choice (the
     answer's representation, the tuned baselines' ridge) averages over; ``prefer_estimates``: the
     answer keeps an estimate's own order (ESTIMATE_ORDERS) within one standard error of the best
-    candidate's inner score (``select_representation``'s ``prefer``); ``inner_criterion``: how the
+    candidate's inner score (``select_representation``'s ``prefer``), ``prefer_margin`` standard errors
+    (one: Breiman's rule); ``inner_criterion``: how the
     answer's inner CV scores a candidate (INNER_CRITERIA; the tuned baselines keep NMAE);
     ``action_error``: which action error the answer ranks by (ACTION_ERRORS)."""
 
@@ -159,8 +163,10 @@ class StudyConfig:
     prefer_estimates: bool = DEFAULT_PREFER_ESTIMATES
     inner_criterion: str = DEFAULT_INNER_CRITERION
     action_error: str = DEFAULT_ACTION_ERROR
+    prefer_margin: float = DEFAULT_PREFER_MARGIN
 
     def __post_init__(self) -> None:
+        check_prefer_margin(self.prefer_margin)
         check_answer(self.answer, self.predictor)
         check_inner_cv(self.inner_repeats, self.inner_criterion)
         check_action_error(self.action_error)
@@ -172,6 +178,12 @@ def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
         raise ValueError(f"{prefix}answer={answer!r}: choose one of {sorted(ANSWERS)}")
     if predictor not in PREDICTORS:
         raise ValueError(f"{prefix}predictor={predictor!r}: choose one of {list(PREDICTORS)}")
+
+
+def check_prefer_margin(prefer_margin: float, prefix: str = "") -> None:
+    """Raise ValueError naming the (prefixed) key when the preference's margin is negative."""
+    if not prefer_margin >= 0:
+        raise ValueError(f"{prefix}prefer_margin={prefer_margin}: standard errors, must be >= 0 (1: Breiman's rule)")
 
 
 def check_action_error(action_error: str, prefix: str = "") -> None:
@@ -328,7 +340,8 @@ def run_study(
             results[answer] = row("best-phi", pool, lambda: best_phi_cross_validate(
                 pool, values, config.folds, config.repeats, config.seed, regression,
                 inner_repeats=config.inner_repeats, criterion=config.inner_criterion,
-                regressions=candidate_regressions(pool, config), prefer=preferred(pool, config)))
+                regressions=candidate_regressions(pool, config), prefer=preferred(pool, config),
+                prefer_margin=config.prefer_margin))
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
@@ -451,7 +464,7 @@ def ranking_representation(values: np.ndarray, fitted: Mapping[str, np.ndarray],
     return select_representation({n: fitted[n] for n in candidates}, values, config.folds, config.seed,
                                  RegressionConfig(alpha=config.alpha), config.inner_repeats, config.inner_criterion,
                                  regressions=candidate_regressions(candidates, config),
-                                 prefer=preferred(candidates, config))
+                                 prefer=preferred(candidates, config), prefer_margin=config.prefer_margin)
 
 
 def preferred(candidates, config: StudyConfig) -> tuple[str, ...]:

@@ -101,7 +101,7 @@ def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> t
 
 # What a run recorded before a study field existed did: re-ranking it keeps that run's choices.
 STUDY_FIELDS_BEFORE = {"inner_repeats": 1, "prefer_estimates": False, "inner_criterion": "regret_at_1",
-                       "action_error": "plain"}
+                       "action_error": "plain", "prefer_margin": 1.0}
 
 
 def recorded_study(fields: dict) -> StudyConfig:

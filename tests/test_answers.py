@@ -1,6 +1,8 @@
 """The product's answer rules: joined Ψ ⊕ Actions representations, answer pools, the answer row,
 and the selection criterion."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -8,8 +10,8 @@ from pi2vec_core.evaluation import RegressionConfig, cross_validate, cv_splits, 
 from flows.config import EvaluationConfig
 from pi2vec_core.ranking import rank_with_intervals
 from pi2vec_core.study import (ACTION_MSE_ORDER, ACTIONS, ANSWERS, BEST_PHI, JOINED, PAPER_ANSWER, PsiLabel,
-                               StudyConfig, answer_pool, answer_row, join_blocks, preferred, rank_new_policies,
-                               ranking_representation, run_study, with_joined)
+                               StudyConfig, answer_pool, answer_row, candidate_regressions, join_blocks, preferred,
+                               rank_new_policies, ranking_representation, run_study, with_joined)
 from pi2vec_core.uncertainty import Evidence
 from storage.reports import answer_line, predictor_phrase
 
@@ -116,6 +118,30 @@ def test_a_preferred_candidate_is_kept_within_one_standard_error_of_the_best():
     assert preferred(pool, StudyConfig(prefer_estimates=True)) == (ACTION_MSE_ORDER, "FQE (its order)")
     assert preferred(pool, StudyConfig(prefer_estimates=False)) == ()
     assert not EvaluationConfig(prefer_estimates=False).study.prefer_estimates
+
+
+def test_the_preference_margin_keeps_an_estimate_exactly_within_that_many_standard_errors():
+    rng = np.random.default_rng(5)
+    values = rng.normal(size=9)
+    candidates = {f"r{k}": values[:, None] + rng.normal(scale=2.0, size=(9, 2)) for k in range(7)}
+    candidates[ACTION_MSE_ORDER] = values[:, None] + rng.normal(scale=3.0, size=(9, 1))  # an estimate's order
+    config = StudyConfig(folds=3, inner_repeats=10, predictor="ridge")
+    regressions = candidate_regressions(tuple(candidates), config)
+    scores = {n: inner_scores(r, values, cv_splits(9, 3, 10, 0), regressions[n], partition_size=3)
+              for n, r in candidates.items()}
+    best = max(scores, key=lambda n: (scores[n]["pooled"], -scores[n]["regret_at_1"]))
+    gap = (scores[best]["pooled"] - scores[ACTION_MSE_ORDER]["pooled"]) / scores[best]["pooled_se"]
+    assert best != ACTION_MSE_ORDER and gap > 1  # beyond Breiman's one standard error: the default does not keep it
+
+    def pick(**margin):
+        return ranking_representation(values, candidates, tuple(candidates), dataclasses.replace(config, **margin))
+
+    assert pick() == pick(prefer_margin=1.0) == best
+    assert pick(prefer_margin=gap * 1.001) == ACTION_MSE_ORDER and pick(prefer_margin=gap * 0.999) == best
+    assert pick(prefer_margin=gap * 2, prefer_estimates=False) == best  # the margin only widens a preference
+    assert EvaluationConfig(prefer_margin=2.0).study.prefer_margin == 2.0 and StudyConfig().prefer_margin == 1.0
+    with pytest.raises(ValueError, match="evaluation.prefer_margin=-1: standard errors, must be >= 0"):
+        EvaluationConfig(prefer_margin=-1)
 
 
 def test_the_pooled_criterion_picks_the_best_pooled_score_and_keeps_an_estimate_within_its_standard_error():

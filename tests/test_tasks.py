@@ -264,4 +264,5 @@ def test_a_run_recorded_before_the_inner_cv_fields_is_re_ranked_as_it_was():
     assert (old.inner_repeats, old.prefer_estimates, old.answer) == (1, False, "best-joined")
     assert old.inner_criterion == "regret_at_1"  # and before 2026-12-24's
     assert old.action_error == "plain"  # it ranked by the plain error's order
+    assert old.prefer_margin == 1.0  # and kept an estimate within one standard error
     assert recorded_study(dataclasses.asdict(StudyConfig())) == StudyConfig()  # a run of today keeps today's
