@@ -156,7 +156,7 @@ def prefect_server(tmp_path_factory):
     home = with_migrated_database(tmp_path_factory.mktemp("shared-prefect-home"))
     _SHARED_HOMES.add(str(home))
     port = free_port()
-    process = start_server(home, port=port, ui=False)
+    process = start_server(home, port=port, ui=False, die_with_parent=True)  # a killed pytest leaves no server
     try:
         yield SharedServer(api_url(port=port), home)
         # send queued logs and events while the server is up: at exit Prefect would wait for a gone server
