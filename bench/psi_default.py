@@ -70,13 +70,14 @@ def newest_run_is(store: Path, setting: str, arm: str) -> None:
         raise SystemExit(f"{store}: the newest run of {setting} is not the {arm} arm's ({config_path})")
 
 
-def default_answer(store: Path, snapshot, outer: dict):
-    """Today's default answer and every row on ``snapshot``, both action errors recomputed from the
-    store's actions (the runs before the weighted error did not store it): row -> CVResult."""
+def default_answer(store: Path, snapshot, outer: dict, **study):
+    """Today's default answer (with ``study``'s StudyConfig fields changed) and every row on ``snapshot``,
+    both action errors recomputed from the store's actions (the runs before the weighted error did not
+    store it): row -> CVResult."""
     plain, weighted = setting_errors(store, snapshot)
     changed = with_errors(snapshot, plain, weighted, DEFAULT_ANSWER)
     unfitted = {name: estimate[changed.measured] for name, estimate in changed.estimates.items()}
-    return run_study(changed.values, changed.rows(changed.measured), (), unfitted, StudyConfig(**outer),
+    return run_study(changed.values, changed.rows(changed.measured), (), unfitted, StudyConfig(**outer, **study),
                      changed.candidates, changed.evidence())
 
 
