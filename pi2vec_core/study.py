@@ -87,8 +87,8 @@ DEFAULT_INNER_REPEATS = 10
 # Keep the team's own estimate (an estimate's order) within one standard error of the best candidate:
 # decided on window-open and push @corner3 by the rule written first ("Keep the team's own estimate").
 DEFAULT_PREFER_ESTIMATES = True
-# ... within how many standard errors (Breiman's rule: 1); 2 is pre-registered as a challenger in
-# docs/RESULTS.md ("Keep the validation error's order unless another candidate beats it by two ...").
+# ... within how many standard errors (Breiman's rule: 1); 2 was rejected by the rule written first
+# (docs/RESULTS.md, "Keep the validation error's order unless another candidate beats it by two ...").
 DEFAULT_PREFER_MARGIN = 1.0
 # How the answer's inner CV scores a candidate: mean regret@1 over its held-out folds of 2-3 policies, or
 # ρ − regret@1 of each partition's held-out predictions of all the training policies at once ("pooled",
