@@ -22,15 +22,12 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from inner_repeats import cell, load_setting  # noqa: E402
-from psi_default import TASKS as SEEN, as_rows, default_answer, newest_run_is, setting_name  # noqa: E402
-from team_study import below_baselines  # noqa: E402
+from psi_default import TASKS as SEEN, DecisionTally, below_bar, default_answer, newest_run_is, setting_name  # noqa: E402
 
 from pi2vec_core.study import (ACTION_MSE, ACTIONS, DEFAULT_ANSWER, FQE, FQE_FIT, WEIGHTED_ACTION_MSE,  # noqa: E402
                                answer_row)
@@ -59,8 +56,7 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", help="tasks (default: the decide and report ones)")
     args = parser.parse_args()
     answer = answer_row(DEFAULT_ANSWER, "gp")
-    variants = ("default", "LSTD-Q FQE")
-    criteria, failed, reported = ({v: [] for v in variants}, {v: {} for v in variants}, {v: {} for v in variants})
+    tally = DecisionTally(("default", "LSTD-Q FQE"), answer)
     print("| setting | role | Actions (tuned) | action MSE (no fit) | time-weighted (no fit) | FQE (MLP) | FQE (LSTD-Q) | "
           "default | with LSTD-Q's FQE |\n|---|---|---|---|---|---|---|---|---|")
     for role, tasks in (("decide", DECIDE), ("report", REPORT)):
@@ -74,33 +70,13 @@ def main() -> None:
             lstd, _ = load_setting(str(lstd_store), setting, DEFAULT_ANSWER)
             results = {"default": default_answer(mlp_store, snapshot, outer),
                        "LSTD-Q FQE": default_answer(mlp_store, with_fqe_of(snapshot, lstd), outer)}
-            bar = as_rows(results["default"], (ACTIONS, ACTION_MSE))
-            bar[f"{FQE} [mlp]"] = as_rows(results["default"], (FQE,))[FQE]
             for variant, result in results.items():
-                below = below_baselines({**bar, answer: as_rows(result, (answer,))[answer]}, answer, "mlp")
-                if role == "decide":
-                    summary = result[answer].summary
-                    criteria[variant].append(summary["spearman"].mean - summary["regret_at_1"].mean)
-                    if below:
-                        failed[variant][task] = below
-                else:
-                    reported[variant][task] = below
+                tally.add(role, task, variant, result, below_bar(results["default"], result, answer))
             default, challenger = results["default"], results["LSTD-Q FQE"]
             print(f"| {task}@corner3 | {role} | {cell(default[ACTIONS])} | {cell(default[ACTION_MSE])} | "
                   f"{cell(default[WEIGHTED_ACTION_MSE])} | {cell(default[FQE])} | {cell(challenger[FQE])} | {cell(default[answer])} | "
                   f"{cell(challenger[answer])} |", flush=True)
-    print("\nreport settings (decide nothing): where the answer is below a baseline beyond its interval")
-    for variant in variants:
-        print(f"  {variant}: {({s: b for s, b in reported[variant].items() if b}) or 'none'}")
-    if len(criteria["default"]) < len(DECIDE):
-        print("\ndecision: not every decide setting ran; no decision")
-        return
-    means = {v: float(np.mean(c)) for v, c in criteria.items()}
-    adopted = means["LSTD-Q FQE"] >= means["default"] and len(failed["LSTD-Q FQE"]) <= len(failed["default"])
-    print("\ndecision: mean ρ − regret@1 over the decide settings, and where below a baseline beyond its interval:")
-    for variant in variants:
-        print(f"  {variant}: {means[variant]:.3f}; {failed[variant] or 'none'}")
-    print(f"  chosen: {'LSTD-Q FQE' if adopted else 'the MLP FQE (default)'}")
+    tally.print_decision(len(DECIDE), name=lambda v: "the MLP FQE (default)" if v == "default" else v)
 
 
 if __name__ == "__main__":

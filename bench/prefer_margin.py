@@ -21,15 +21,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from fqe_default import DECIDE as FQE_DECIDE, REPORT as FQE_REPORT, stores  # noqa: E402
 from inner_repeats import cell, failures, load_setting  # noqa: E402
-from psi_default import default_answer, newest_run_is, setting_name  # noqa: E402
+from psi_default import DecisionTally, default_answer, newest_run_is, setting_name  # noqa: E402
 
 from pi2vec_core.study import ACTION_MSE, ACTIONS, DEFAULT_ANSWER, FQE, WEIGHTED_ACTION_MSE, answer_row  # noqa: E402
 
@@ -54,7 +52,7 @@ def main() -> None:
     args = parser.parse_args()
     answer = answer_row(DEFAULT_ANSWER, "gp")
     margins = tuple(args.margins)
-    criteria, failed, reported = ({m: [] for m in margins}, {m: {} for m in margins}, {m: {} for m in margins})
+    tally = DecisionTally(margins, answer)
     print("| setting | role | Actions (tuned) | action MSE (no fit) | time-weighted (no fit) | FQE | "
           + " | ".join(f"margin {m:g}" for m in margins) + " |\n|---|---|---|---|---|---|---|---|")
     for role, tasks in (("decide", DECIDE), ("report", REPORT)):
@@ -65,31 +63,12 @@ def main() -> None:
             snapshot, outer = load_setting(str(store), setting, DEFAULT_ANSWER)
             results = {m: default_answer(store, snapshot, outer, prefer_margin=m) for m in margins}
             for margin, result in results.items():
-                below = failures(result, answer)
-                if role == "decide":
-                    summary = result[answer].summary
-                    criteria[margin].append(summary["spearman"].mean - summary["regret_at_1"].mean)
-                    if below:
-                        failed[margin][task] = below
-                else:
-                    reported[margin][task] = below
+                tally.add(role, task, margin, result, failures(result, answer))
             first = results[margins[0]]
             print(f"| {task} | {role} | {cell(first[ACTIONS])} | {cell(first[ACTION_MSE])} | "
                   f"{cell(first[WEIGHTED_ACTION_MSE])} | {cell(first[FQE])} | "
                   + " | ".join(cell(results[m][answer]) for m in margins) + " |", flush=True)
-    print("\nreport settings (decide nothing): where the answer is below a baseline beyond its interval")
-    for margin in margins:
-        print(f"  margin {margin:g}: {({s: b for s, b in reported[margin].items() if b}) or 'none'}")
-    if len(criteria[margins[0]]) < len(DECIDE):
-        print("\ndecision: not every decide setting ran; no decision")
-        return
-    means = {m: float(np.mean(c)) for m, c in criteria.items()}
-    default, challenger = margins
-    adopted = means[challenger] > means[default] and len(failed[challenger]) <= len(failed[default])
-    print("\ndecision: mean ρ − regret@1 over the decide settings, and where below a baseline beyond its interval:")
-    for margin in margins:
-        print(f"  margin {margin:g}: {means[margin]:.3f}; {failed[margin] or 'none'}")
-    print(f"  chosen: margin {challenger if adopted else default:g}")
+    tally.print_decision(len(DECIDE), name=lambda m: f"margin {m:g}", ties_to_challenger=False)
 
 
 if __name__ == "__main__":

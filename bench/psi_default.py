@@ -85,6 +85,52 @@ def as_rows(results: dict, names) -> dict:
     return {name: {m: (s.mean, s.low, s.high) for m, s in results[name].summary.items()} for name in names}
 
 
+def below_bar(bar: dict, result: dict, answer: str) -> list[str]:
+    """Where ``result``'s answer is below the best of ``bar``'s Actions, action MSE and FQE (the MLP arm's
+    rows) beyond the answer's own interval."""
+    rows = as_rows(bar, (ACTIONS, ACTION_MSE, FQE))
+    rows[f"{FQE} [mlp]"] = rows.pop(FQE)
+    return below_baselines({**rows, answer: as_rows(result, (answer,))[answer]}, answer, "mlp")
+
+
+class DecisionTally:
+    """The pre-registered rule's bookkeeping, per variant: ρ − regret@1 of the answer on each decide setting
+    and where it is below the bar there; on the report settings, only where it is below."""
+
+    def __init__(self, variants, answer: str):
+        self.variants, self.answer = tuple(variants), answer
+        self.criteria = {v: [] for v in self.variants}
+        self.failed = {v: {} for v in self.variants}
+        self.reported = {v: {} for v in self.variants}
+
+    def add(self, role: str, task: str, variant, result: dict, below: list[str]) -> None:
+        if role == "decide":
+            summary = result[self.answer].summary
+            self.criteria[variant].append(summary["spearman"].mean - summary["regret_at_1"].mean)
+            if below:
+                self.failed[variant][task] = below
+        else:
+            self.reported[variant][task] = below
+
+    def print_decision(self, decide_settings: int, name=str, ties_to_challenger: bool = True) -> None:
+        """The report settings' failures, then the rule over the decide settings: the second variant replaces
+        the first if its mean is higher (or equal, with ``ties_to_challenger``) and it fails on no more."""
+        print("\nreport settings (decide nothing): where the answer is below a baseline beyond its interval")
+        for variant in self.variants:
+            print(f"  {name(variant)}: {({s: b for s, b in self.reported[variant].items() if b}) or 'none'}")
+        if len(self.criteria[self.variants[0]]) < decide_settings:
+            print("\ndecision: not every decide setting ran; no decision")
+            return
+        means = {v: float(np.mean(c)) for v, c in self.criteria.items()}
+        default, challenger = self.variants
+        higher = means[challenger] >= means[default] if ties_to_challenger else means[challenger] > means[default]
+        chosen = challenger if higher and len(self.failed[challenger]) <= len(self.failed[default]) else default
+        print("\ndecision: mean ρ − regret@1 over the decide settings, and where below a baseline beyond its interval:")
+        for variant in self.variants:
+            print(f"  {name(variant)}: {means[variant]:.3f}; {self.failed[variant] or 'none'}")
+        print(f"  chosen: {name(chosen)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mlp-store", type=Path, default=Path("bench-store/team-study-corner3-mlp"))
@@ -93,9 +139,7 @@ def main() -> None:
     args = parser.parse_args()
     stores = {"mlp": args.mlp_store, "lstd": args.lstd_store}
     answer = answer_row(DEFAULT_ANSWER, "gp")
-    criteria = {arm: [] for arm in ARMS}
-    failed = {arm: {} for arm in ARMS}
-    reported = {arm: {} for arm in ARMS}
+    tally = DecisionTally(ARMS, answer)
     seconds = {arm: [] for arm in ARMS}
     print("| setting | role | Actions (tuned) | action MSE (no fit) | time-weighted (no fit) | FQE [mlp] | FQE [lstd] | "
           "answer [mlp] | answer [lstd] | training s mlp / lstd |\n|---|---|---|---|---|---|---|---|---|---|")
@@ -105,36 +149,16 @@ def main() -> None:
                 continue
             setting = setting_name(task)
             results = {arm: arm_results(stores[arm], setting, arm) for arm in ARMS}
-            baselines = as_rows(results["mlp"], (ACTIONS, ACTION_MSE))
-            baselines[f"{FQE} [mlp]"] = as_rows(results["mlp"], (FQE,))[FQE]
             for arm in ARMS:
-                summary = results[arm][answer].summary
-                below = below_baselines({**baselines, answer: as_rows(results[arm], (answer,))[answer]}, answer, "mlp")
                 seconds[arm].append(training_seconds(stores[arm], setting, arm))
-                if role == "decide":
-                    criteria[arm].append(summary["spearman"].mean - summary["regret_at_1"].mean)
-                    if below:
-                        failed[arm][task] = below
-                else:
-                    reported[arm][task] = below
+                tally.add(role, task, arm, results[arm], below_bar(results["mlp"], results[arm], answer))
             mlp, lstd = results["mlp"], results["lstd"]
             print(f"| {task}@corner3 | {role} | {cell(mlp[ACTIONS])} | {cell(mlp[ACTION_MSE])} | "
                   f"{cell(mlp[WEIGHTED_ACTION_MSE])} | {cell(mlp[FQE])} | {cell(lstd[FQE])} | {cell(mlp[answer])} | "
                   f"{cell(lstd[answer])} | {seconds['mlp'][-1]:.0f} / {seconds['lstd'][-1]:.0f} |", flush=True)
-    print("\nreport settings (decide nothing): where the answer is below a baseline beyond its interval")
-    for arm in ARMS:
-        print(f"  {arm}: {({s: b for s, b in reported[arm].items() if b}) or 'none'}")
     for arm in ARMS:
         print(f"training stage, mean over the settings: {arm} {np.mean(seconds[arm]):.1f} s")
-    if len(criteria["mlp"]) < len(TASKS["decide"]):
-        print("\ndecision: not every decide setting ran; no decision")
-        return
-    means = {arm: float(np.mean(c)) for arm, c in criteria.items()}
-    chosen = "lstd" if means["lstd"] >= means["mlp"] and len(failed["lstd"]) <= len(failed["mlp"]) else "mlp"
-    print("\ndecision: mean ρ − regret@1 over the decide settings, and where below a baseline beyond its interval:")
-    for arm in ARMS:
-        print(f"  {arm}: {means[arm]:.3f}; {failed[arm] or 'none'}")
-    print(f"  chosen: {chosen}")
+    tally.print_decision(len(TASKS["decide"]))
 
 
 if __name__ == "__main__":
