@@ -47,9 +47,7 @@ class CheckpointWatcher:
         self.pattern = pattern
         self._last_seen: dict[Path, tuple[int, int]] = {}
         self._hashed: dict[Path, tuple[tuple[int, int], str]] = {}  # a file unchanged since is not hashed again
-        self.announced: set[str] = set()
-        if self.state_file.is_file():
-            self.announced = set(json.loads(self.state_file.read_text()).get("announced", []))
+        self.announced: set[str] = self._announced_on_disk()
 
     def scan(self, persist: bool = True) -> list[Landed]:
         """New, completely written checkpoints since the last scan (announces each content once).
@@ -90,9 +88,11 @@ class CheckpointWatcher:
 
     def save(self) -> None:
         """Write the announced contents, merged with what another watcher of the store wrote since."""
-        on_disk = set(json.loads(self.state_file.read_text()).get("announced", [])) if self.state_file.is_file() else set()
-        self.announced |= on_disk
+        self.announced |= self._announced_on_disk()
         write_json(self.state_file, {"announced": sorted(self.announced)})
+
+    def _announced_on_disk(self) -> set[str]:
+        return set(json.loads(self.state_file.read_text()).get("announced", [])) if self.state_file.is_file() else set()
 
     def run(self, emit: Callable[[Landed], None], interval: float = 2.0, duration: float | None = None,
             max_events: int | None = None) -> int:
