@@ -8,7 +8,10 @@ each held-out policy's score is the mean of its rank under the answer's predicti
 the time-weighted action error (lower error, higher rank), ties broken by the answer; the challenger's
 predictions are the answer's own predicted values put in that order (so NMAE stays in return units).
 Read-only: each setting's stored MLP run, the action errors recomputed from the stored actions, as in
-bench/prefer_margin.py. The decide settings need their MLP arm first (`bench/team_study.py --split
+bench/prefer_margin.py. Since the challenger became the default (``StudyConfig.error_rank_weight``), the
+"averaged" column is the product's own row and "default" the answer before it (``error_rank_weight =
+0``); ``--check`` also recomputes the challenger as it was written here first and says whether the two
+agree. The decide settings need their MLP arm first (`bench/team_study.py --split
 corner3 --store bench-store/team-study-corner3 --arms mlp --answers best-of-all-with-estimates --settings
 <task>-v3@corner3 ...`); the report settings are the 18 earlier corner3 settings and the quickstart
 (`pi2vec-store`, after `make run`). The decision: the challenger becomes the default if its mean ρ −
@@ -49,7 +52,7 @@ def run_of(task: str) -> tuple[Path, str]:
     return mlp_run(task)
 
 
-def averaged_with(answer, error_order: np.ndarray, values: np.ndarray, outer: dict):
+def averaged_as_written(answer, error_order: np.ndarray, values: np.ndarray, outer: dict):
     """``answer``'s out-of-fold predictions re-ordered, fold by fold, by the mean of their rank and the
     rank of ``error_order`` (higher = better) among the fold's policies: a CVResult on the same folds."""
     folds = outer["folds"]
@@ -70,6 +73,8 @@ def averaged_with(answer, error_order: np.ndarray, values: np.ndarray, outer: di
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--settings", nargs="+", help="tasks, or quickstart (default: the decide and report ones)")
+    parser.add_argument("--check", action="store_true",
+                        help="also recompute the challenger as pre-registered and compare it with the product's row")
     args = parser.parse_args()
     answer = answer_row(DEFAULT_ANSWER, "gp")
     tally = DecisionTally(("default", "averaged"), answer)
@@ -82,10 +87,14 @@ def main() -> None:
                 continue
             store, setting = run_of(task)
             snapshot, outer = load_setting(str(store), setting, DEFAULT_ANSWER)
-            result = default_answer(store, snapshot, outer)
-            weighted = result[WEIGHTED_ACTION_MSE].predictions[0]  # a fixed estimate: the same in every repeat
-            values = snapshot.values[snapshot.measured]
-            averaged = {**result, answer: averaged_with(result[answer], weighted, values, outer)}
+            result = default_answer(store, snapshot, outer, error_rank_weight=0.0)
+            averaged = default_answer(store, snapshot, outer)  # the product's default since 2026-12-24
+            if args.check:
+                weighted = result[WEIGHTED_ACTION_MSE].predictions[0]  # a fixed estimate: the same in every repeat
+                written = averaged_as_written(result[answer], weighted, snapshot.values, outer)
+                same = np.array_equal(written.predictions, averaged[answer].predictions)
+                print(f"check {task}: the product's averaged row {'equals' if same else 'DIFFERS FROM'} the challenger "
+                      "as written", flush=True)
             for variant, rows in (("default", result), ("averaged", averaged)):
                 tally.add(role, task, variant, rows, failures(rows, answer))
             row = (result[ACTIONS], result[ACTION_MSE], result[WEIGHTED_ACTION_MSE], result[FQE], result[answer],

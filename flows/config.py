@@ -9,7 +9,8 @@
     [features]    pca_components, variants
     [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
     [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, inner_repeats,
-                  prefer_estimates, inner_criterion, action_error, prefer_margin, fqe, offline, demonstrations
+                  prefer_estimates, inner_criterion, action_error, prefer_margin, error_rank_weight, fqe, offline,
+                  demonstrations
     [selection]   budget, rule, beta, prior, level, neighbours, calibrate (intervals and `pi2vec next`)
 """
 
@@ -26,7 +27,8 @@ from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.action_error import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
 from pi2vec_core.ranking import SelectionConfig
-from pi2vec_core.study import StudyConfig, check_action_error, check_answer, check_inner_cv, check_prefer_margin
+from pi2vec_core.study import (StudyConfig, check_action_error, check_answer, check_error_rank_weight, check_inner_cv,
+                               check_prefer_margin)
 from pi2vec_core.successor import SFConfig
 from pi2vec_domains.registry import BCRun, ZooConfig
 
@@ -112,6 +114,7 @@ class EvaluationConfig:
     inner_criterion: str = StudyConfig.inner_criterion
     action_error: str = StudyConfig.action_error
     prefer_margin: float = StudyConfig.prefer_margin
+    error_rank_weight: float = StudyConfig.error_rank_weight
     fqe: bool = True
     offline: bool = True
     demonstrations: tuple[int, ...] = ()
@@ -129,6 +132,7 @@ class EvaluationConfig:
         check_inner_cv(self.inner_repeats, self.inner_criterion, "evaluation.")
         check_action_error(self.action_error, "evaluation.")
         check_prefer_margin(self.prefer_margin, "evaluation.")
+        check_error_rank_weight(self.error_rank_weight, "evaluation.")
         if self.canonical_states not in CANONICAL_STATES:
             raise ValueError(f"evaluation.canonical_states={self.canonical_states!r}: choose from {list(CANONICAL_STATES)}")
 
@@ -137,7 +141,7 @@ class EvaluationConfig:
         """The cross-validation and answer settings, as the method takes them."""
         return StudyConfig(self.folds, self.repeats, self.seed, self.alpha, self.answer, self.predictor,
                            self.inner_repeats, self.prefer_estimates, self.inner_criterion, self.action_error,
-                           self.prefer_margin)
+                           self.prefer_margin, self.error_rank_weight)
 
     @property
     def canonical(self) -> dict:

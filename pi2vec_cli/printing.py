@@ -59,6 +59,9 @@ def print_ranking(ranking: list[dict]) -> None:
                                                                                      "ridge regression")
     interval_of = {"estimate": "the line's", "anchored": "the leave-one-out (jackknife)"}.get(
         ranking[0].get("predictor"), "GP mean and")
+    averaged = ranking[0].get("averaged_with")
+    if averaged:
+        ordered_by += f", its rank averaged with the {averaged}'s"
     typer.echo(f"\npredicted ranking of unmeasured checkpoints (best first, by {ordered_by}; {interval_of} {level:.0%} "
                "interval; nearest measured policies):")
     for i, entry in enumerate(ranking, 1):

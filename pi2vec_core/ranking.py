@@ -15,8 +15,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pi2vec_core.active_selection import RULES, acquisition, recommend_batch, ucb_beta
-from pi2vec_core.study import (ESTIMATE_ORDERS, StudyConfig, candidate_regressions, gp_mean_ranks, is_anchored,
-                               rank_new_policies)
+from pi2vec_core.study import (ERROR_COLUMNS, ESTIMATE_ORDERS, StudyConfig, averaged_order, averages_with_error,
+                               candidate_regressions, error_column, gp_mean_ranks, is_anchored, rank_new_policies)
 from pi2vec_core.uncertainty import (Evidence, GPConfig, interval, jackknife_intervals, line_intervals, nearest_policies,
                                      ope_prior_mean, posterior, range_warning)
 
@@ -78,7 +78,10 @@ class RankedPolicy:
     a candidate averaged with action MSE's order) and ``gp_noise_fraction`` the GP's share of noise (0
     with no GP). With "estimate", ``gp_mean`` / ``gp_low`` / ``gp_high`` are the monotone line's
     prediction and interval (``uncertainty.line_intervals``), with "anchored" the averaged fit's
-    (``uncertainty.jackknife_intervals``): the GP's would be centred elsewhere."""
+    (``uncertainty.jackknife_intervals``): the GP's would be centred elsewhere. ``averaged_with``: the
+    action error column whose order the ranking's was averaged with (``study.averaged_order``; then
+    ``predicted_return`` is the prediction that rank takes, while ``gp_mean`` and the interval stay this
+    policy's own), or None."""
 
     index: int
     predicted_return: float
@@ -89,6 +92,7 @@ class RankedPolicy:
     neighbours: tuple[tuple[int, float], ...]
     predictor: str = "ridge"
     gp_noise_fraction: float = 0.0
+    averaged_with: str | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +130,8 @@ def rank_with_intervals(
       ``study.predictor = "gp"``, by the GP's mean where it predicts the measured policies at
       least as well as the ridge (``study.gp_mean_ranks``; else by the ridge). A fixed estimate's
       order (``study.ESTIMATE_ORDERS``) ranks in that order, with the line's intervals (no GP).
+      With ``study.error_rank_weight`` > 0 and an action error stored, that order is averaged with the
+      error's (``study.averaged_order``), as the study's answer row is.
     """
     chosen, predicted = rank_new_policies(values, fitted, new, candidates, study)
     num_new = len(new[chosen])
@@ -148,16 +154,21 @@ def rank_with_intervals(
         means = post.mean[len(values):]
         if gp:
             predicted = means
-    order, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
-                        else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))
-    ranked = []
+    nearest, distances = (nearest_policies(new[chosen], fitted[chosen], selection.neighbours) if selection.neighbours
+                          else (np.zeros((num_new, 0), dtype=int), np.zeros((num_new, 0))))
     # an estimate's order breaks the ties of its line (a slope clipped to 0 predicts one return for all)
-    ties = -new[chosen][:, 0] if predictor == "estimate" else np.zeros(num_new)
-    for q in np.lexsort((ties, -predicted)):
+    ties = new[chosen][:, 0] if predictor == "estimate" else np.zeros(num_new)
+    error = error_column(new) if averages_with_error(study) else None
+    if error is None:
+        best_first = np.lexsort((-ties, -predicted))
+    else:  # lower error ranks higher
+        predicted, best_first = averaged_order(predicted, -new[error][:, 0], ties, study.error_rank_weight)
+    ranked = []
+    for q in best_first:
         warning = range_warning(float(predicted[q]), values)
         ranked.append(RankedPolicy(int(q), float(predicted[q]), float(means[q]), float(low[q]), float(high[q]),
-                                   warning, tuple((int(i), float(d)) for i, d in zip(order[q], distances[q])),
-                                   predictor, noise_fraction))
+                                   warning, tuple((int(i), float(d)) for i, d in zip(nearest[q], distances[q])),
+                                   predictor, noise_fraction, ERROR_COLUMNS.get(error)))
     return chosen, ranked
 
 

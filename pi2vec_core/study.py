@@ -18,6 +18,7 @@ import numpy as np
 from pi2vec_core.evaluation import (
     CVResult,
     RegressionConfig,
+    average_ranks,
     best_phi_cross_validate,
     collect_folds,
     cross_validate,
@@ -100,7 +101,12 @@ DEFAULT_INNER_CRITERION = "pooled"
 # plain one (the choice before; the weighted row is then left out of the table).
 ACTION_ERRORS = ("time-weighted", "plain")
 DEFAULT_ACTION_ERROR = "time-weighted"
-PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge"}
+# Order the answer's predictions by a weighted mean of their rank and the action error's rank (the
+# time-weighted error's where stored: ``error_order``), the answer's values kept; the weight is the error's
+# share (0: the answer's own order). Half and half was chosen on six Metaworld tasks drawn at random by the
+# rule written first (docs/RESULTS.md, "The answer's order averaged with the validation error's").
+DEFAULT_ERROR_RANK_WEIGHT = 0.5
+PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge", "error_rank_weight": 0.0}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.
 TUNED_ALPHAS = (0.1, 1.0, 10.0, 100.0)
@@ -151,7 +157,10 @@ class StudyConfig:
     candidate's inner score (``select_representation``'s ``prefer``), ``prefer_margin`` standard errors
     (one: Breiman's rule); ``inner_criterion``: how the
     answer's inner CV scores a candidate (INNER_CRITERIA; the tuned baselines keep NMAE);
-    ``action_error``: which action error the answer ranks by (ACTION_ERRORS)."""
+    ``action_error``: which action error the answer ranks by (ACTION_ERRORS); ``error_rank_weight``: the
+    answer's predictions put in the order of a mean of their rank and the action error's, the error's
+    rank weighing this much (0: the answer's own order; ``averaged_order``), in its cross-validated row
+    and in the ranking of new policies alike."""
 
     folds: int = 3
     repeats: int = 10
@@ -164,12 +173,14 @@ class StudyConfig:
     inner_criterion: str = DEFAULT_INNER_CRITERION
     action_error: str = DEFAULT_ACTION_ERROR
     prefer_margin: float = DEFAULT_PREFER_MARGIN
+    error_rank_weight: float = DEFAULT_ERROR_RANK_WEIGHT
 
     def __post_init__(self) -> None:
         check_prefer_margin(self.prefer_margin)
         check_answer(self.answer, self.predictor)
         check_inner_cv(self.inner_repeats, self.inner_criterion)
         check_action_error(self.action_error)
+        check_error_rank_weight(self.error_rank_weight)
 
 
 def check_answer(answer: str, predictor: str, prefix: str = "") -> None:
@@ -190,6 +201,13 @@ def check_action_error(action_error: str, prefix: str = "") -> None:
     """Raise ValueError naming the (prefixed) key when the action error is not one of ACTION_ERRORS."""
     if action_error not in ACTION_ERRORS:
         raise ValueError(f"{prefix}action_error={action_error!r}: choose one of {list(ACTION_ERRORS)}")
+
+
+def check_error_rank_weight(weight: float, prefix: str = "") -> None:
+    """Raise ValueError naming the (prefixed) key when the error's share of the averaged rank is not in [0, 1]."""
+    if not 0.0 <= weight <= 1.0:
+        raise ValueError(f"{prefix}error_rank_weight={weight}: the action error's share of each policy's rank, in "
+                         "[0, 1] (0: the answer's own order, 0.5: half and half, 1: the error's order)")
 
 
 def check_inner_cv(inner_repeats: int, inner_criterion: str, prefix: str = "") -> None:
@@ -342,9 +360,65 @@ def run_study(
                 inner_repeats=config.inner_repeats, criterion=config.inner_criterion,
                 regressions=candidate_regressions(pool, config), prefer=preferred(pool, config),
                 prefer_margin=config.prefer_margin))
+    error = error_order(unfitted)
+    if answer in results and averages_with_error(config) and error is not None:
+        results[answer] = averaged_cross_validate(results[answer], error, values, config)
     for name, estimate in unfitted.items():
         results[name] = score_predictions(estimate, values, config.folds, config.repeats, config.seed)
     return results
+
+
+def averages_with_error(config: StudyConfig) -> bool:
+    """Whether the answer's order is averaged with the action error's: asked for, and the answer is not
+    the paper's BEST-φ (that row stays the paper's)."""
+    return config.error_rank_weight > 0 and answer_row(config.answer, config.predictor) != BEST_PHI
+
+
+# the log action error columns the answer's order may be averaged with, preferred first, and what a reader calls them
+ERROR_COLUMNS = {WEIGHTED_ACTION_MSE_COLUMN: "time-weighted action MSE", ACTION_MSE_FIT: "action MSE"}
+
+
+def error_column(representations: Mapping[str, np.ndarray]) -> str | None:
+    """The log action error column (lower = better) that ``error_order``'s estimate comes from, among
+    ``representations``: the time-weighted one's where it is there, else the plain one's, else None."""
+    return next((n for n in ERROR_COLUMNS if n in representations), None)
+
+
+def error_order(estimates: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    """The action error the answer's order is averaged with (higher = better): the time-weighted one
+    where it is among ``estimates``, else the plain one, else None."""
+    name = next((n for n in (WEIGHTED_ACTION_MSE, ACTION_MSE) if n in estimates), None)
+    return None if name is None else np.asarray(estimates[name], dtype=np.float64)
+
+
+def averaged_order(predicted: np.ndarray, error: np.ndarray, ties: np.ndarray | None = None,
+                   weight: float = DEFAULT_ERROR_RANK_WEIGHT) -> tuple[np.ndarray, np.ndarray]:
+    """(values, order) of policies ranked by the mean of their rank under ``predicted`` and under
+    ``error`` (both higher = better), the error's rank weighing ``weight``: ``order`` lists them best
+    first (equal means go by the prediction, then by ``ties``), ``values[i]`` is the prediction
+    ``predicted`` would have to give policy i to rank it there (the predicted values, sorted into that
+    order: the answer's own scale)."""
+    predicted = np.asarray(predicted, dtype=np.float64)
+    mean = (1 - weight) * average_ranks(predicted) + weight * average_ranks(np.asarray(error, dtype=np.float64))
+    score = np.round(mean, 9)  # ranks are halves: a tie stays a tie whatever the weight's rounding
+    keys = (predicted, score) if ties is None else (ties, predicted, score)
+    worst_first = np.lexsort(keys)
+    values = np.empty(len(predicted))
+    values[worst_first] = np.sort(predicted)
+    return values, worst_first[::-1]
+
+
+def averaged_cross_validate(result: CVResult, error: np.ndarray, values: np.ndarray, config: StudyConfig) -> CVResult:
+    """``result``'s out-of-fold predictions re-ordered within each held-out fold by ``averaged_order``
+    with ``error`` ([P], higher = better): the same folds, the same chosen representations."""
+    splits = cv_splits(len(values), config.folds, config.repeats, config.seed)
+    fold_of = {test.tobytes(): i for i, (_, test) in enumerate(splits)}
+
+    def predict_fold(train, test):
+        predicted = result.predictions[fold_of[test.tobytes()] // config.folds, test]
+        return averaged_order(predicted, error[test], weight=config.error_rank_weight)[0]
+
+    return collect_folds(values, splits, config.folds, predict_fold, result.chosen)
 
 
 def study_row_key(kind: str, matrices: Mapping[str, np.ndarray], values: np.ndarray, evidence: Evidence,

@@ -76,9 +76,13 @@ def answer_line(evaluation: dict) -> str | None:
     answer = evaluation.get("answer")
     if not answer:
         return None
+    averaged = answer.get("averaged_with")
     return (f"Ranking ({answer['row']}): {evaluation['ranked_with']}, chosen by inner cross-validation among "
             f"{', '.join(answer['pool'])}; predicted by "
-            f"{predictor_phrase(answer['predictor'], evaluation['ranking'], evaluation['ranked_with'])}.")
+            f"{predictor_phrase(answer['predictor'], evaluation['ranking'], evaluation['ranked_with'])}."
+            + (f" The order is the mean of each policy's rank under that prediction and under the {averaged} (lower "
+               "error ranks higher); the predicted returns are its predicted values put in that order, the "
+               "interval column each policy's own." if averaged else ""))
 
 
 def predictor_phrase(configured: str, ranking: list[dict], ranked_with: str = "") -> str:

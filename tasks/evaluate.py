@@ -15,7 +15,8 @@ from pi2vec_core.evaluation import METRICS, fit_reward_weights, offline_values
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.representation import transition_rows
 from pi2vec_core.setting import SettingSnapshot, answer_setting, check_enough_measured, with_estimates
-from pi2vec_core.study import ACTION_MSE, ESTIMATE_ORDERS, PsiLabel, StudyConfig, answer_row, is_anchored, run_study
+from pi2vec_core.study import (ACTION_MSE, ERROR_COLUMNS, ESTIMATE_ORDERS, PsiLabel, StudyConfig, answer_row,
+                               averages_with_error, error_column, is_anchored, run_study)
 from storage.arrays import read_matrix
 from storage.catalog import Catalog
 from storage.datasets import read_steps
@@ -108,7 +109,14 @@ def evaluate(
             "ranking": ranking, "ranked_with": chosen, "calibration": calibrated,
             "lossy_frames": dict(dataset.lossy_frames),
             "answer": {"rule": config.answer, "predictor": config.predictor,
-                       "row": answer_row(config.answer, config.predictor), "pool": list(snapshot.candidates)}}
+                       "row": answer_row(config.answer, config.predictor), "pool": list(snapshot.candidates),
+                       "averaged_with": averaged_with(snapshot, config)}}
+
+
+def averaged_with(snapshot: SettingSnapshot, config: StudyConfig) -> str | None:
+    """The action error the answer's order is averaged with (``StudyConfig.error_rank_weight``), or None."""
+    column = error_column(snapshot.representations) if averages_with_error(config) else None
+    return ERROR_COLUMNS.get(column)
 
 
 def offline_estimates(store: str, dataset: DatasetRef, features: dict[str, FeaturesRef], labels: list[PsiLabel],

@@ -101,7 +101,7 @@ def measurement_evidence(catalog: Catalog, task: str, policies: list[dict]) -> t
 
 # What a run recorded before a study field existed did: re-ranking it keeps that run's choices.
 STUDY_FIELDS_BEFORE = {"inner_repeats": 1, "prefer_estimates": False, "inner_criterion": "regret_at_1",
-                       "action_error": "plain", "prefer_margin": 1.0}
+                       "action_error": "plain", "prefer_margin": 1.0, "error_rank_weight": 0.0}
 
 
 def recorded_study(fields: dict) -> StudyConfig:
@@ -132,6 +132,7 @@ def ranking_entries(chosen: str, ranked: list[RankedPolicy], measured: list[dict
     return [{"name": new[r.index]["name"], "policy_id": new[r.index]["policy_id"], "predicted_return": r.predicted_return,
              "representation": chosen, "gp_mean": r.gp_mean, "gp_low": r.gp_low, "gp_high": r.gp_high, "level": level,
              "warning": r.warning, "predictor": r.predictor, "gp_noise_fraction": r.gp_noise_fraction,
+             "averaged_with": r.averaged_with,
              "neighbours": [{"name": measured[i]["name"], "measured_return": float(values[i]), "distance": d}
                             for i, d in r.neighbours]}
             for r in ranked]

@@ -265,4 +265,5 @@ def test_a_run_recorded_before_the_inner_cv_fields_is_re_ranked_as_it_was():
     assert old.inner_criterion == "regret_at_1"  # and before 2026-12-24's
     assert old.action_error == "plain"  # it ranked by the plain error's order
     assert old.prefer_margin == 1.0  # and kept an estimate within one standard error
+    assert old.error_rank_weight == 0.0  # and ranked in the answer's own order
     assert recorded_study(dataclasses.asdict(StudyConfig())) == StudyConfig()  # a run of today keeps today's
