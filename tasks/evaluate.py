@@ -110,7 +110,7 @@ def evaluate(
             "lossy_frames": dict(dataset.lossy_frames),
             "answer": {"rule": config.answer, "predictor": config.predictor,
                        "row": answer_row(config.answer, config.predictor), "pool": list(snapshot.candidates),
-                       "averaged_with": averaged_with(snapshot, config)}}
+                       "averaged_with": averaged_with(snapshot, config), "error_rank_weight": config.error_rank_weight}}
 
 
 def averaged_with(snapshot: SettingSnapshot, config: StudyConfig) -> str | None:

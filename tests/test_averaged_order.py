@@ -149,7 +149,10 @@ def test_the_report_says_the_order_is_averaged():
     line = answer_line({"answer": {"row": "π2vec answer", "predictor": "gp", "pool": ["a", "b"],
                                    "averaged_with": "time-weighted action MSE"},
                         "ranking": [{"predictor": "gp"}], "ranked_with": "a"})
-    assert "the mean of each policy's rank under that prediction and under the time-weighted action MSE" in line
+    assert "the mean of each policy's rank under that prediction and under the time-weighted action MSE (half each" in line
+    heavier = answer_line({"answer": {"row": "π2vec answer", "predictor": "gp", "pool": ["a"], "error_rank_weight": 0.75,
+                                      "averaged_with": "action MSE"}, "ranking": [], "ranked_with": "a"})
+    assert "under the action MSE (the error's rank weighing 0.75;" in heavier
     old = answer_line({"answer": {"row": "π2vec answer", "predictor": "gp", "pool": ["a"]}, "ranking": [],
                        "ranked_with": "a"})
     assert "mean of each policy's rank" not in old

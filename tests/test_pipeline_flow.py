@@ -113,6 +113,10 @@ def test_new_checkpoint_runs_only_its_branch_and_is_ranked(store, first, tmp_pat
     for task in ("collect-dataset", "make-zoo", "measure-return", "encode-view", "prepare-features"):
         assert counts(added, task)[0] == 0, task
     assert [r["name"] for r in added["evaluation"]["ranking"]] == ["candidate"]
+    # the order is averaged with the stored action error's, and the ranking says with which
+    averaged = added["evaluation"]["answer"]["averaged_with"]
+    assert averaged in ("time-weighted action MSE", "action MSE")
+    assert added["evaluation"]["ranking"][0]["averaged_with"] == averaged
     assert Catalog(store).ranking(added["run_id"])[0][0] == "candidate"
 
     save_checkpoint(Path(checkpoint), seed=2)  # new bytes, same path
