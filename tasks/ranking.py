@@ -5,6 +5,7 @@ come from DuckDB. Plain functions (no Prefect import), so the commands answer qu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 
@@ -105,7 +106,12 @@ STUDY_FIELDS_BEFORE = {"inner_repeats": 1, "prefer_estimates": False, "inner_cri
 
 
 def recorded_study(fields: dict) -> StudyConfig:
-    """The StudyConfig a run recorded (``runs.ranking_inputs``), with older runs' missing fields as they were then."""
+    """The StudyConfig a run recorded (``runs.ranking_inputs``), with older runs' missing fields as they were then;
+    raises ValueError naming the fields this pi2vec does not know (a run of another version)."""
+    unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(StudyConfig)})
+    if unknown:
+        raise ValueError(f"the run recorded study settings this pi2vec does not know ({', '.join(unknown)}): it was "
+                         "made by another pi2vec version; re-rank it with that version, or run `pi2vec run` again")
     return StudyConfig(**{**STUDY_FIELDS_BEFORE, **fields})
 
 

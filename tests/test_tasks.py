@@ -267,3 +267,5 @@ def test_a_run_recorded_before_the_inner_cv_fields_is_re_ranked_as_it_was():
     assert old.prefer_margin == 1.0  # and kept an estimate within one standard error
     assert old.error_rank_weight == 0.0  # and ranked in the answer's own order
     assert recorded_study(dataclasses.asdict(StudyConfig())) == StudyConfig()  # a run of today keeps today's
+    with pytest.raises(ValueError, match=r"does not know \(rank_temperature\): it was made by another pi2vec"):
+        recorded_study({**before, "rank_temperature": 2.0})  # a run of a newer pi2vec
