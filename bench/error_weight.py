@@ -46,7 +46,10 @@ def run_of(task: str) -> tuple[Path, str] | None:
         store, setting = LIVE, setting_name(task)
         if not (store / "pi2vec.duckdb").is_file():
             return None
-        newest_run_is(store, setting, "mlp")
+        try:
+            newest_run_is(store, setting, "mlp")
+        except ValueError:  # the store is here, this setting's run is not
+            return None
         return store, setting
     try:
         return mlp_run(task)
