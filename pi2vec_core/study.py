@@ -103,9 +103,10 @@ ACTION_ERRORS = ("time-weighted", "plain")
 DEFAULT_ACTION_ERROR = "time-weighted"
 # Order the answer's predictions by a weighted mean of their rank and the action error's rank (the
 # time-weighted error's where stored: ``error_order``), the answer's values kept; the weight is the error's
-# share (0: the answer's own order). Half and half was chosen on six Metaworld tasks drawn at random by the
-# rule written first (docs/RESULTS.md, "The answer's order averaged with the validation error's").
-DEFAULT_ERROR_RANK_WEIGHT = 0.5
+# share (0: the answer's own order). Half and half was chosen on six Metaworld tasks drawn at random, then
+# 2/3 on six more, each by the rule written first (docs/RESULTS.md, "The answer's order averaged with the
+# validation error's", "More weight on the validation error's rank").
+DEFAULT_ERROR_RANK_WEIGHT = 2 / 3
 PAPER_ANSWER = {"answer": "best-phi", "predictor": "ridge", "error_rank_weight": 0.0}
 # Baseline rows whose ridge (α, scaling) is chosen by inner CV (``tuned_cross_validate``): a baseline
 # that a plain ridge with another α beats is no baseline. The Ψ rows keep the paper's fixed α.

@@ -80,7 +80,7 @@ def answer_line(evaluation: dict) -> str | None:
     return (f"Ranking ({answer['row']}): {evaluation['ranked_with']}, chosen by inner cross-validation among "
             f"{', '.join(answer['pool'])}; predicted by "
             f"{predictor_phrase(answer['predictor'], evaluation['ranking'], evaluation['ranked_with'])}."
-            + (f" The order is the mean of each policy's rank under that prediction and under the {averaged} "
+            + (f" The order is a mean of each policy's rank under that prediction and under the {averaged} "
                f"({weight_phrase(answer.get('error_rank_weight', 0.5))}; lower error ranks higher); the predicted "
                "returns are its predicted values put in that order, the interval column each policy's own."
                if averaged else ""))

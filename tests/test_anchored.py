@@ -97,7 +97,7 @@ def test_where_psi_and_action_mse_each_see_half_the_return_the_rule_ranks_by_the
     ids = [f"p{i:02d}" for i in range(30)]
     snapshot = snapshot_of("task", ids, ids, counts, np.where(counts > 0, returns, 0.0), None, actions,
                            {PsiLabel("state", "phi"): psi}, RULE, action_error=error)
-    study = StudyConfig(folds=3, repeats=3, answer=RULE)
+    study = StudyConfig(folds=3, repeats=3, answer=RULE, error_rank_weight=0.0)  # the anchored fit's own order
     answer = answer_setting(snapshot, study)
     assert answer.chosen == "π2vec state" + ANCHORED
     assert [r.predictor for r in answer.ranked] == ["anchored"] * 6

@@ -16,13 +16,13 @@ from storage.reports import answer_line
 
 def test_averaged_order_known_answer():
     # ranks under the prediction 1, 2, 3 and under the error 3, 1, 2: means 2, 1.5, 2.5
-    values, order = averaged_order(np.array([10.0, 20.0, 30.0]), np.array([3.0, 1.0, 2.0]))
+    values, order = averaged_order(np.array([10.0, 20.0, 30.0]), np.array([3.0, 1.0, 2.0]), weight=0.5)
     assert order.tolist() == [2, 0, 1]
     np.testing.assert_array_equal(values, [20.0, 10.0, 30.0])  # the predicted values, put in that order
 
 
 def test_equal_means_go_by_the_prediction_then_by_the_tie_breaker():
-    values, order = averaged_order(np.array([1.0, 2.0]), np.array([2.0, 1.0]))  # means 1.5 and 1.5
+    values, order = averaged_order(np.array([1.0, 2.0]), np.array([2.0, 1.0]), weight=0.5)  # means 1.5 and 1.5
     assert order.tolist() == [1, 0] and values.tolist() == [1.0, 2.0]
     # a flat prediction (an estimate's line with its slope clipped to 0) and a flat error: the tie-breaker
     values, order = averaged_order(np.full(3, 5.0), np.zeros(3), ties=np.array([0.0, 2.0, 1.0]))
@@ -41,7 +41,7 @@ def test_the_cross_validated_row_is_re_ordered_within_each_held_out_fold():
     Their mean ranks tie within each fold, so the answer's (backward) order stays; a constant prediction
     keeps its values (the order is the error's, which a constant cannot show)."""
     values = np.arange(9.0)
-    config = StudyConfig(folds=3, repeats=2)
+    config = StudyConfig(folds=3, repeats=2, error_rank_weight=0.5)
     splits = cv_splits(9, 3, 2, 0)
     backward = collect_folds(values, splits, 3, lambda train, test: -values[test])
     same = averaged_cross_validate(backward, values, values, config)
@@ -56,7 +56,7 @@ def test_the_cross_validated_row_is_re_ordered_within_each_held_out_fold():
     for repeat in range(2):
         for _, test in splits[repeat * 3:(repeat + 1) * 3]:
             assert sorted(mixed.predictions[repeat, test]) == sorted(noisy.predictions[repeat, test])
-            expected = averaged_order(noisy.predictions[repeat, test], error[test])[0]
+            expected = averaged_order(noisy.predictions[repeat, test], error[test], weight=0.5)[0]
             np.testing.assert_array_equal(mixed.predictions[repeat, test], expected)
 
 
@@ -80,7 +80,7 @@ def disagreeing_team(seed: int = 3):
 def test_the_answer_row_and_the_ranking_are_averaged_with_the_time_weighted_error():
     snapshot, weighted = disagreeing_team()
     study = StudyConfig(folds=3, repeats=3)
-    assert study.error_rank_weight == 0.5  # the default
+    assert study.error_rank_weight == pytest.approx(2 / 3)  # the default
     own = dataclasses.replace(study, error_rank_weight=0.0)
     averaged, plain = answer_setting(snapshot, study), answer_setting(snapshot, own)
     row = answer_row(DEFAULT_ANSWER, "gp")
@@ -149,7 +149,7 @@ def test_the_report_says_the_order_is_averaged():
     line = answer_line({"answer": {"row": "π2vec answer", "predictor": "gp", "pool": ["a", "b"],
                                    "averaged_with": "time-weighted action MSE"},
                         "ranking": [{"predictor": "gp"}], "ranked_with": "a"})
-    assert "the mean of each policy's rank under that prediction and under the time-weighted action MSE (half each" in line
+    assert "a mean of each policy's rank under that prediction and under the time-weighted action MSE (half each" in line
     heavier = answer_line({"answer": {"row": "π2vec answer", "predictor": "gp", "pool": ["a"], "error_rank_weight": 0.75,
                                       "averaged_with": "action MSE"}, "ranking": [], "ranked_with": "a"})
     assert "under the action MSE (the error's rank weighing 0.75;" in heavier
