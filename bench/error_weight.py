@@ -11,7 +11,9 @@ its ties). Read-only, as bench/rank_ensemble.py: each setting's stored MLP run, 
 recomputed from the stored actions. The decide settings need their MLP arm first (`bench/team_study.py
 --split corner3 --store bench-store/team-study-corner3 --arms mlp --answers best-of-all-with-estimates
 --settings <task>-v3@corner3 ...`); the report settings are the quickstart (`pi2vec-store`, after `make
-run`) and every earlier corner3 setting whose store is on this machine (the others are listed as absent).
+run`) and every earlier corner3 setting whose store is on this machine (the others are listed as absent),
+with the five unseen tasks drawn after the decision (``UNSEEN``, "The 2/3 default on five tasks no decision
+saw"), whose MLP arm is built the same way.
 """
 
 from __future__ import annotations
@@ -36,13 +38,16 @@ from pi2vec_core.study import ACTION_MSE, ACTIONS, DEFAULT_ANSWER, FQE, WEIGHTED
 # Drawn at random from the 26 Metaworld v3 tasks the project had not used (numpy default_rng(202612241300)
 # permutation of their sorted names); a task whose zoo has no spread of returns is replaced by the next drawn.
 DECIDE = ("drawer-close", "reach", "sweep", "door-lock", "door-unlock", "hammer")
-REPORT = ("quickstart", *ENSEMBLE_DECIDE, *(task for task in ENSEMBLE_REPORT if task != "quickstart"))
+# Report only, after 2/3 became the default: drawn from the 20 tasks still unused (default_rng(202612241430)).
+UNSEEN = ("plate-slide-back-side", "plate-slide-back", "handle-pull-side", "push-wall", "disassemble")
+REPORT = ("quickstart", *ENSEMBLE_DECIDE, *(task for task in ENSEMBLE_REPORT if task != "quickstart"), *UNSEEN)
+BASELINES = {"Actions": ACTIONS, "action MSE": ACTION_MSE, "time-weighted": WEIGHTED_ACTION_MSE, "FQE": FQE}
 SHOWN = (0.0, 1.0)  # printed beside the two that decide
 
 
 def run_of(task: str) -> tuple[Path, str] | None:
     """(store, setting) of the task's MLP run, or None when its store is not on this machine."""
-    if task in DECIDE or task in ENSEMBLE_DECIDE:
+    if task in DECIDE or task in ENSEMBLE_DECIDE or task in UNSEEN:
         store, setting = LIVE, setting_name(task)
         if not (store / "pi2vec.duckdb").is_file():
             return None
@@ -52,9 +57,10 @@ def run_of(task: str) -> tuple[Path, str] | None:
             return None
         return store, setting
     try:
-        return mlp_run(task)
+        store, setting = mlp_run(task)
     except (FileNotFoundError, IndexError, ValueError, SystemExit):
         return None
+    return (store, setting) if (store / "pi2vec.duckdb").is_file() else None
 
 
 def weight_name(weight: float) -> str:
@@ -71,7 +77,7 @@ def main() -> None:
     tally = DecisionTally(tuple(args.weights), answer)
     print("| setting | role | Actions (tuned) | action MSE (no fit) | time-weighted (no fit) | FQE | "
           + " | ".join(weight_name(w) for w in weights) + " |\n|---|---|---|---|---|---|" + "---|" * len(weights))
-    absent, report_means = [], {w: [] for w in weights}
+    absent, report_means = [], {name: [] for name in (*BASELINES, *map(weight_name, weights))}
     for role, tasks in (("decide", DECIDE), ("report", REPORT)):
         for task in tasks:
             if args.settings and task not in args.settings:
@@ -90,15 +96,16 @@ def main() -> None:
                    *(results[w][answer] for w in weights))
             print(f"| {task} | {role} | " + " | ".join(cell(cv) for cv in row) + " |", flush=True)
             if role == "report":
-                for weight in weights:
-                    summary = results[weight][answer].summary
-                    report_means[weight].append((summary["spearman"].mean, summary["regret_at_1"].mean))
+                shown = {**{name: base[row] for name, row in BASELINES.items()},
+                         **{weight_name(w): results[w][answer] for w in weights}}
+                for name, result in shown.items():
+                    report_means[name].append((result.summary["spearman"].mean, result.summary["regret_at_1"].mean))
     if absent:
         print(f"\nabsent (no store on this machine): {', '.join(absent)}")
-    if report_means[weights[0]]:
-        print(f"\nreport mean ({len(report_means[weights[0]])} settings), ρ / regret@1: " + "; ".join(
-            f"{weight_name(w)} {np.mean([m[0] for m in pairs]):.3f} / {np.mean([m[1] for m in pairs]):.3f}"
-            for w, pairs in report_means.items()))
+    if report_means["Actions"]:
+        print(f"\nreport mean ({len(report_means['Actions'])} settings), ρ / regret@1: " + "; ".join(
+            f"{name} {np.mean([m[0] for m in pairs]):.3f} / {np.mean([m[1] for m in pairs]):.3f}"
+            for name, pairs in report_means.items()))
     tally.print_decision(len(DECIDE), name=weight_name, ties_to_challenger=False)
 
 
