@@ -371,8 +371,10 @@ def run_study(
 
 def averages_with_error(config: StudyConfig) -> bool:
     """Whether the answer's order is averaged with the action error's: asked for, and the answer is not
-    the paper's BEST-φ (that row stays the paper's)."""
-    return config.error_rank_weight > 0 and answer_row(config.answer, config.predictor) != BEST_PHI
+    the paper's BEST-φ (that row stays the paper's) nor "best-averaged-with-action-mse" (its candidates are
+    averaged with that error already; a second time would count the error twice)."""
+    return (config.error_rank_weight > 0 and config.answer != "best-averaged-with-action-mse"
+            and answer_row(config.answer, config.predictor) != BEST_PHI)
 
 
 # the log action error columns the answer's order may be averaged with, preferred first, and what a reader calls them

@@ -10,7 +10,8 @@ from pi2vec_core.evaluation import collect_folds, cv_splits
 from pi2vec_core.ranking import SelectionConfig
 from pi2vec_core.setting import answer_setting, next_in_setting, rank_setting, snapshot_of
 from pi2vec_core.study import (ACTION_MSE, BEST_PHI, DEFAULT_ANSWER, PAPER_ANSWER, WEIGHTED_ACTION_MSE, PsiLabel,
-                               StudyConfig, answer_row, averaged_cross_validate, averaged_order, run_study)
+                               StudyConfig, answer_row, averaged_cross_validate, averaged_order, averages_with_error,
+                               run_study)
 from storage.reports import answer_line
 
 
@@ -143,6 +144,12 @@ def test_the_papers_best_phi_is_never_averaged():
     rows = [run_study(snapshot.values, fitted, ("π2vec random", "Actions"), unfitted, config, ("π2vec random",))
             for config in (paper, asked)]
     np.testing.assert_array_equal(rows[0][BEST_PHI].predictions, rows[1][BEST_PHI].predictions)
+
+
+def test_an_answer_averaged_with_the_error_already_is_not_averaged_again():
+    anchored = StudyConfig(answer="best-averaged-with-action-mse", error_rank_weight=0.5)
+    assert not averages_with_error(anchored)
+    assert averages_with_error(dataclasses.replace(anchored, answer=DEFAULT_ANSWER))
 
 
 def test_the_report_says_the_order_is_averaged():
