@@ -13,12 +13,14 @@ recomputed from the stored actions. The decide settings need their MLP arm first
 --settings <task>-v3@corner3 ...`); the report settings are the quickstart (`pi2vec-store`, after `make
 run`) and every earlier corner3 setting whose store is on this machine (the others are listed as absent),
 with the five unseen tasks drawn after the decision (``UNSEEN``, "The 2/3 default on five tasks no decision
-saw"), whose MLP arm is built the same way.
+saw"), whose MLP arm is built the same way. For the report settings built by bench/team_study.py it also
+prints the held-out coverage of the 90% intervals in their stored runs (what the ranking shows).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -63,6 +65,13 @@ def run_of(task: str) -> tuple[Path, str] | None:
     return (store, setting) if (store / "pi2vec.duckdb").is_file() else None
 
 
+def stored_coverage(task: str) -> tuple[float, int] | None:
+    """(coverage, held-out returns) of the 90% intervals in the task's team-study run, when it is here."""
+    path = LIVE / "team-study" / f"{task}-v3-corner3-mlp-{DEFAULT_ANSWER}.json"
+    calibration = json.loads(path.read_text()).get("calibration") if path.is_file() else None
+    return None if calibration is None else (calibration["coverage"], calibration["predictions"])
+
+
 def weight_name(weight: float) -> str:
     return f"weight {weight:.3g}"
 
@@ -77,6 +86,7 @@ def main() -> None:
     tally = DecisionTally(tuple(args.weights), answer)
     print("| setting | role | Actions (tuned) | action MSE (no fit) | time-weighted (no fit) | FQE | "
           + " | ".join(weight_name(w) for w in weights) + " |\n|---|---|---|---|---|---|" + "---|" * len(weights))
+    coverage = {}
     absent, report_means = [], {name: [] for name in (*BASELINES, *map(weight_name, weights))}
     for role, tasks in (("decide", DECIDE), ("report", REPORT)):
         for task in tasks:
@@ -95,6 +105,8 @@ def main() -> None:
             row = (base[ACTIONS], base[ACTION_MSE], base[WEIGHTED_ACTION_MSE], base[FQE],
                    *(results[w][answer] for w in weights))
             print(f"| {task} | {role} | " + " | ".join(cell(cv) for cv in row) + " |", flush=True)
+            if role == "report" and (checked := stored_coverage(task)) is not None:
+                coverage[task] = checked
             if role == "report":
                 shown = {**{name: base[row] for name, row in BASELINES.items()},
                          **{weight_name(w): results[w][answer] for w in weights}}
@@ -106,6 +118,12 @@ def main() -> None:
         print(f"\nreport mean ({len(report_means['Actions'])} settings), ρ / regret@1: " + "; ".join(
             f"{name} {np.mean([m[0] for m in pairs]):.3f} / {np.mean([m[1] for m in pairs]):.3f}"
             for name, pairs in report_means.items()))
+    if coverage:
+        inside = sum(share * count for share, count in coverage.values())
+        total = sum(count for _, count in coverage.values())
+        print("\n90% intervals of the stored runs, held-out coverage (report settings): " + "; ".join(
+            f"{task} {share:.2f} of {count}" for task, (share, count) in coverage.items())
+            + f"; pooled {inside / total:.3f} of {total}")
     tally.print_decision(len(DECIDE), name=weight_name, ties_to_challenger=False)
 
 
