@@ -678,6 +678,10 @@ def watch(
 def main() -> None:
     """The `pi2vec` command. At exit the interpreter's last collection walks every object a run made
     (torch, Prefect, the catalog's rows): ≈ 1 s; frozen, the process ends without it."""
+    # Arrow's buffers on the C heap, unless the user chose a pool: its default (mimalloc) kept the pages a
+    # team's 14-policy add had freed to its end (0.4 GiB of its peak, bench/team_add.py); glibc gives them
+    # back at each task's malloc_trim. Set before pyarrow is imported; the workers inherit it.
+    os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
     try:
         app()
     finally:

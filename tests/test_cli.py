@@ -1,5 +1,9 @@
 """The pi2vec command line on real archives."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 from typer.testing import CliRunner
 
@@ -64,3 +68,22 @@ def test_the_metaworld_command_defaults_to_the_domain_cameras():
 
     option = inspect.signature(cli.metaworld).parameters["cameras"].default
     assert option.default == ",".join(DEFAULT_CAMERAS)
+
+
+
+def _arrow_pool_after_the_command(chosen: str | None) -> str:
+    """Arrow's default pool in a process that ran `pi2vec --help`, with ARROW_DEFAULT_MEMORY_POOL = chosen."""
+    code = ("import sys\nsys.argv = ['pi2vec', '--help']\nfrom pi2vec_cli.app import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "import pyarrow\nprint(pyarrow.default_memory_pool().backend_name)\n")
+    env = {k: v for k, v in os.environ.items() if k != "ARROW_DEFAULT_MEMORY_POOL"}
+    if chosen is not None:
+        env["ARROW_DEFAULT_MEMORY_POOL"] = chosen
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout.split()[-1]
+
+
+def test_the_command_puts_arrows_buffers_on_the_c_heap_unless_the_user_chose_a_pool():
+    assert _arrow_pool_after_the_command(None) == "system"
+    assert _arrow_pool_after_the_command("mimalloc") == "mimalloc"
