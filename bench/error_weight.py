@@ -105,9 +105,9 @@ def main() -> None:
             row = (base[ACTIONS], base[ACTION_MSE], base[WEIGHTED_ACTION_MSE], base[FQE],
                    *(results[w][answer] for w in weights))
             print(f"| {task} | {role} | " + " | ".join(cell(cv) for cv in row) + " |", flush=True)
-            if role == "report" and (checked := stored_coverage(task)) is not None:
-                coverage[task] = checked
             if role == "report":
+                if (checked := stored_coverage(task)) is not None:
+                    coverage[task] = checked
                 shown = {**{name: base[row] for name, row in BASELINES.items()},
                          **{weight_name(w): results[w][answer] for w in weights}}
                 for name, result in shown.items():

@@ -70,7 +70,6 @@ def test_the_metaworld_command_defaults_to_the_domain_cameras():
     assert option.default == ",".join(DEFAULT_CAMERAS)
 
 
-
 def _arrow_pool_after_the_command(chosen: str | None) -> str:
     """Arrow's default pool in a process that ran `pi2vec --help`, with ARROW_DEFAULT_MEMORY_POOL = chosen."""
     code = ("import sys\nsys.argv = ['pi2vec', '--help']\nfrom pi2vec_cli.app import main\n"
