@@ -14,8 +14,9 @@ Per setting <task>@<camera>:
             of a good member, an untrained net.
   3. truth  3 seeded rollouts of 150 steps per member, rendering the camera, into the sidecars.
   4. arms   the pipeline per ψ arm (mlp: the `fast` preset capped at 2,500 steps, the camera
-            study's; lstd: the `lstd` preset, whose FQE is LSTD-Q) × answer rule, in one store: the
-            logs' φ, the policies' actions and action MSE are computed once.
+            study's; lstd: the `lstd` preset, whose FQE is LSTD-Q; lstd10 / lstd100: it with ridge
+            10 / 100) × answer rule, in one store: the logs' φ, the policies' actions and action MSE
+            are computed once.
 Every part resumes from the store. Each arm's evaluation is kept as
 <store>/team-study/<task>-<camera>-<arm>-<answer>.json; --table prints the tables of what has run:
 per setting, then the means over the decide and the report settings of --split (docs/RESULTS.md:
@@ -43,7 +44,8 @@ from pi2vec_domains.metaworld.camera_zoo import TeamZooConfig, make_team_zoo
 
 RESOLUTION = 64
 NOISE_LEVELS = (0.0, 0.1, 0.3, 0.6, 1.0, 2.0)
-ARMS = {"mlp": {"preset": "fast", "max_steps": 2_500}, "lstd": {"preset": "lstd"}}
+ARMS = {"mlp": {"preset": "fast", "max_steps": 2_500}, "lstd": {"preset": "lstd"},
+        "lstd10": {"preset": "lstd", "lstd_ridge": 10.0}, "lstd100": {"preset": "lstd", "lstd_ridge": 100.0}}
 # Each split as written in docs/RESULTS.md before its figures: the settings that decide, those that only
 # report, the answer rule that challenges best-joined there, and the ψ arm it is judged with (None: the
 # split also decides the ψ, between the arms).
