@@ -2,11 +2,12 @@
 # A first run's cost with two ψ presets: a cold `pi2vec run` of each config on its own fresh store, one
 # after the other in this one invocation (the machine is shared: compare only figures of one run).
 # Prints each run's table, stage seconds, wall time and peak RSS, then the ratio.
-#   usage: bench/cold_run_presets.sh [CONFIG_A] [CONFIG_B]   (default: the quickstart, MLP ψ vs `lstd`)
+#   usage: bench/cold_run_presets.sh [CONFIG_A] [CONFIG_B]   (default: the quickstart with the MLP ψ it had
+#   before 2026-12-25, then the quickstart as it ships, the closed-form ψ)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-first=${1:-configs/quickstart.toml}
-second=${2:-bench/configs/quickstart-lstd.toml}
+first=${1:-bench/configs/quickstart-mlp.toml}
+second=${2:-configs/quickstart.toml}
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 measure() {  # label config

@@ -30,8 +30,8 @@ from pi2vec_core.evaluation import cross_validate  # noqa: E402
 from pi2vec_core.representation import policy_psi  # noqa: E402
 from pi2vec_core.successor import SFConfig  # noqa: E402
 
-# The quickstart's [successor] (configs/quickstart.toml), one thread as in the pipeline: its rows must
-# reproduce the run's Ψ rows, a check that the comparison starts from the product's numbers.
+# The quickstart's [successor] until 2026-12-25 (bench/configs/quickstart-mlp.toml), one thread as in the
+# pipeline: on a store that config made, its rows reproduce the run's Ψ rows.
 MLP = dict(hidden_sizes=(128, 128), max_steps=1500, eval_every=250, early_stopping_patience=2)
 VARIANTS = {
     "MLP, the quickstart's (≤ 1,500 steps)": [SFConfig.fast(**MLP)],
@@ -43,7 +43,7 @@ VARIANTS = {
     "LSTD, 512 features, 5 seeds averaged": [SFConfig.lstd(seed=s, lstd_ridge=1e-3) for s in range(5)],
     # second round (docs/RESULTS.md): added after the first round's decide figures, before any report figure
     "LSTD, 512 features, ridge 1e-1": [SFConfig.lstd(lstd_ridge=1e-1)],
-    "LSTD, 512 features, ridge 1 (the lstd preset)": [SFConfig.lstd(lstd_ridge=1.0)],
+    "LSTD, 512 features, ridge 1 (the lstd preset until 2026-12-25)": [SFConfig.lstd(lstd_ridge=1.0)],
 }
 
 

@@ -44,7 +44,7 @@ from pi2vec_domains.metaworld.camera_zoo import TeamZooConfig, make_team_zoo
 
 RESOLUTION = 64
 NOISE_LEVELS = (0.0, 0.1, 0.3, 0.6, 1.0, 2.0)
-ARMS = {"mlp": {"preset": "fast", "max_steps": 2_500}, "lstd": {"preset": "lstd"},
+ARMS = {"mlp": {"preset": "fast", "max_steps": 2_500}, "lstd": {"preset": "lstd", "lstd_ridge": 1.0},
         "lstd10": {"preset": "lstd", "lstd_ridge": 10.0}, "lstd100": {"preset": "lstd", "lstd_ridge": 100.0}}
 # Each split as written in docs/RESULTS.md before its figures: the settings that decide, those that only
 # report, the answer rule that challenges best-joined there, and the ψ arm it is judged with (None: the

@@ -7,7 +7,7 @@
     [ground_truth] episodes, seed, max_episode_steps
     [[encoders]]  EncoderConfig fields (name required)
     [features]    pca_components, variants
-    [successor]   preset ("fast" | "paper" | "lstd") and SFConfig overrides
+    [successor]   preset ("lstd", the default | "fast" | "paper") and SFConfig overrides
     [evaluation]  folds, repeats, seed, canonical_seed, canonical_states, alpha, answer, predictor, inner_repeats,
                   prefer_estimates, inner_criterion, action_error, prefer_margin, error_rank_weight, fqe, offline,
                   demonstrations
@@ -290,7 +290,7 @@ def parse_config(values: dict) -> PipelineConfig:
             raise ValueError(f"encoders[{i}] needs a name, e.g. name = \"random\"")
         encoders.append(_build(EncoderConfig, entry, f"encoders[{i}]"))
     successor_values = dict(values.get("successor", {}))
-    preset = successor_values.pop("preset", "fast")
+    preset = successor_values.pop("preset", "lstd")
     presets = {"fast": SFConfig.fast, "paper": SFConfig.paper, "lstd": SFConfig.lstd}
     if preset not in presets:
         raise ValueError(f"successor.preset={preset!r}: choose one of {sorted(presets)}")

@@ -20,6 +20,8 @@ import numpy as np
 
 from pi2vec_core.validation import check_rank
 
+CHUNK_ROWS = 4096  # rows per block of features: memory holds a block and the F × F systems, not [T, F]
+
 
 @dataclass(frozen=True)
 class FeatureMap:
@@ -37,12 +39,17 @@ class FeatureMap:
     offsets: np.ndarray
 
     @classmethod
-    def fitted(cls, inputs: np.ndarray, actions: np.ndarray, width: int, seed: int) -> "FeatureMap":
-        """Standardisation from ``inputs`` ⊕ ``actions`` (rows of s and s'), frequencies from ``seed``."""
-        z = np.concatenate([inputs, actions], axis=1).astype(np.float64)
+    def fitted(cls, blocks: list[tuple[np.ndarray, np.ndarray]], width: int, seed: int) -> "FeatureMap":
+        """Standardisation over the rows of every (inputs, actions) block (the dataset's (s, a) and each
+        policy's (s', π(s'))), in row chunks; frequencies from ``seed``."""
+        count, total = 0, 0.0
+        for z in _standardisation_rows(blocks):
+            count, total = count + len(z), total + z.sum(axis=0)
+        mean = total / count
+        squares = sum(((z - mean) ** 2).sum(axis=0) for z in _standardisation_rows(blocks))
         rng = np.random.default_rng(seed)
-        weights = rng.standard_normal((z.shape[1], width)) / np.sqrt(z.shape[1])
-        return cls(z.mean(axis=0), z.std(axis=0) + 1e-6, weights, rng.uniform(0, 2 * np.pi, width))
+        weights = rng.standard_normal((len(mean), width)) / np.sqrt(len(mean))
+        return cls(mean, np.sqrt(squares / count) + 1e-6, weights, rng.uniform(0, 2 * np.pi, width))
 
     @property
     def width(self) -> int:
@@ -54,21 +61,42 @@ class FeatureMap:
         return np.concatenate([np.ones((len(z), 1)), z, waves], axis=1)
 
 
-def lstd_weights(x_t: np.ndarray, x_tp1: np.ndarray, cumulants: np.ndarray, discounts: np.ndarray,
-                 ridge: float) -> np.ndarray:
-    """M [F, N] solving (Xᵀ(X − diag(discounts) X') + λI) M = Xᵀ C, λ = ridge · mean diag(XᵀX).
+def _standardisation_rows(blocks):
+    for inputs, actions in blocks:
+        for start in range(0, len(inputs), CHUNK_ROWS):
+            rows = slice(start, start + CHUNK_ROWS)
+            yield np.concatenate([inputs[rows], actions[rows]], axis=1).astype(np.float64)
+
+
+def lstd_systems(features: FeatureMap, inputs_t: np.ndarray, actions_t: np.ndarray, cumulants: np.ndarray,
+                 inputs_tp1: np.ndarray, discounts: np.ndarray, next_policy_actions: np.ndarray):
+    """XᵀX [F, F], Xᵀ diag(discounts) X'_k [K, F, F] and XᵀC [F, N], summed over row chunks, so that memory
+    holds one chunk's features and the F × F systems, never the [T, F] feature matrices.
 
     Args:
-      x_t: [T, F] features of (s_t, a_t); x_tp1: [T, F] of (s_{t+1}, π(s_{t+1})).
-      cumulants: [T, N]; discounts: [T] γ, or 0 where s_{t+1} is terminal.
+      inputs_t, actions_t: [T, ·] the dataset's (s_t, a_t); inputs_tp1: [T, ·] s_{t+1};
+      cumulants: [T, N]; discounts: [T] γ, or 0 where s_{t+1} is terminal;
+      next_policy_actions: [K, T, A] π_k(s_{t+1}).
     """
-    check_rank("x_t", x_t, 2)
     check_rank("cumulants", cumulants, 2)
-    gram = x_t.T @ x_t
-    system = gram - x_t.T @ (discounts[:, None] * x_tp1)
+    gram = np.zeros((features.width, features.width))
+    cross = np.zeros((len(next_policy_actions), features.width, features.width))
+    targets = np.zeros((features.width, cumulants.shape[1]))
+    for start in range(0, len(inputs_t), CHUNK_ROWS):
+        rows = slice(start, start + CHUNK_ROWS)
+        x = features(inputs_t[rows], actions_t[rows])
+        gram += x.T @ x
+        targets += x.T @ cumulants[rows].astype(np.float64)
+        for k, next_actions in enumerate(next_policy_actions):
+            cross[k] += x.T @ (discounts[rows, None] * features(inputs_tp1[rows], next_actions[rows]))
+    return gram, cross, targets
+
+
+def lstd_weights(gram: np.ndarray, cross: np.ndarray, targets: np.ndarray, ridge: float) -> np.ndarray:
+    """M [F, N] solving (XᵀX − Xᵀ diag(discounts) X' + λI) M = XᵀC, λ = ridge · mean diag(XᵀX)."""
     penalty = ridge * max(float(np.mean(np.diag(gram))), 1e-12)
     try:
-        return np.linalg.solve(system + penalty * np.eye(len(system)), x_t.T @ cumulants.astype(np.float64))
+        return np.linalg.solve(gram - cross + penalty * np.eye(len(gram)), targets)
     except np.linalg.LinAlgError:
         raise ValueError(f"the LSTD system is singular with lstd_ridge={ridge}: raise SFConfig.lstd_ridge") from None
 
@@ -117,10 +145,8 @@ def fit_linear_successor_features(inputs_t: np.ndarray, actions_t: np.ndarray, c
                                   width: int, ridge: float, seed: int) -> LinearSuccessorModel:
     """LSTD ψ for K policies (``next_policy_actions`` [K, T, A]); one feature map, fitted on the
     dataset's (s, a) and (s', π_k(s')) rows, so every policy is featurised alike."""
-    policies = len(next_policy_actions)
-    features = FeatureMap.fitted(np.concatenate([inputs_t, *[inputs_tp1] * policies]),
-                                 np.concatenate([actions_t, *next_policy_actions]), width, seed)
-    x_t = features(inputs_t, actions_t)
-    weights = np.stack([lstd_weights(x_t, features(inputs_tp1, next_actions), cumulants, discounts, ridge)
-                        for next_actions in next_policy_actions])
-    return LinearSuccessorModel(features, weights)
+    check_rank("inputs_t", inputs_t, 2)
+    features = FeatureMap.fitted([(inputs_t, actions_t), *[(inputs_tp1, a) for a in next_policy_actions]], width, seed)
+    gram, cross, targets = lstd_systems(features, inputs_t, actions_t, cumulants, inputs_tp1, discounts,
+                                        next_policy_actions)
+    return LinearSuccessorModel(features, np.stack([lstd_weights(gram, c, targets, ridge) for c in cross]))

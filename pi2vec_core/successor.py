@@ -78,7 +78,7 @@ class SFConfig:
     device: str = "cpu"
     method: Literal["td", "lstd"] = "td"
     lstd_features: int = 512
-    lstd_ridge: float = 1.0  # best of 1e-3..1 on the quickstart's assembly-v3 (docs/RESULTS.md)
+    lstd_ridge: float = 100.0  # chosen among 1, 10, 100 on team data, then confirmed (docs/RESULTS.md)
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:

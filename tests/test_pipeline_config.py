@@ -13,7 +13,7 @@ def test_shipped_configs_parse():
     quick = load_config(ROOT / "configs" / "quickstart.toml")
     assert quick.zoo.size == 12 and quick.zoo.task == "assembly-v3"
     assert [e.name for e in quick.encoders] == ["state", "random"]
-    assert quick.successor.head == "mean" and quick.successor.hidden_sizes == (128, 128)
+    assert (quick.successor.method, quick.successor.head, quick.successor.lstd_ridge) == ("lstd", "mean", 100.0)
     tiny = load_config(ROOT / "tests" / "configs" / "tiny.toml")
     assert tiny.zoo.size == 5 and tiny.evaluation.folds == 2
 
@@ -77,7 +77,7 @@ def test_the_lstd_preset_and_the_demonstrations_mark_reach_the_pipeline():
     assert (config.successor.method, config.successor.head, config.successor.lstd_features) == ("lstd", "mean", 128)
     assert config.evaluation.demonstration_episodes([7]) == ([1, 3], "evaluation.demonstrations")
     plain = parse_config({})
-    assert plain.selection.rule == "ranking" and plain.successor.method == "td" and not plain.selection.calibrate
+    assert plain.selection.rule == "ranking" and plain.successor.method == "lstd" and not plain.selection.calibrate
     assert parse_config({"selection": {"calibrate": True}}).selection.calibrate
     assert plain.evaluation.demonstration_episodes([7]) == ([7], "marked at import")
     assert plain.evaluation.demonstration_episodes(None) == (None, "none marked: every episode")

@@ -205,3 +205,25 @@ def test_lstd_settings_are_checked():
         SFConfig(method="mc")
     with pytest.raises(ValueError, match="lstd_ridge=0"):
         SFConfig.lstd(lstd_ridge=0)
+
+
+def test_lstd_sums_its_systems_over_row_chunks_as_one_dense_product():
+    from pi2vec_core.linear_successor import CHUNK_ROWS, FeatureMap, lstd_systems
+
+    rng = np.random.default_rng(0)
+    rows = 2 * CHUNK_ROWS + 17  # two whole chunks and a partial one
+    inputs_t, inputs_tp1 = rng.normal(size=(rows, 3)), rng.normal(size=(rows, 3))
+    actions_t, next_actions = rng.normal(size=(rows, 2)), rng.normal(size=(2, rows, 2))
+    cumulants, discounts = rng.normal(size=(rows, 4)), rng.choice([0.0, 0.9], rows)
+    features = FeatureMap.fitted([(inputs_t, actions_t), *[(inputs_tp1, a) for a in next_actions]], 8, seed=1)
+    z = np.concatenate([np.concatenate([inputs_t, inputs_tp1, inputs_tp1]),
+                        np.concatenate([actions_t, *next_actions])], axis=1)
+    np.testing.assert_allclose(features.mean, z.mean(axis=0), atol=1e-12)
+    np.testing.assert_allclose(features.std, z.std(axis=0) + 1e-6, atol=1e-12)
+    gram, cross, targets = lstd_systems(features, inputs_t, actions_t, cumulants, inputs_tp1, discounts, next_actions)
+    x = features(inputs_t, actions_t)
+    np.testing.assert_allclose(gram, x.T @ x, rtol=1e-10)
+    np.testing.assert_allclose(targets, x.T @ cumulants, rtol=1e-10, atol=1e-9)
+    for k in range(2):
+        np.testing.assert_allclose(cross[k], x.T @ (discounts[:, None] * features(inputs_tp1, next_actions[k])),
+                                   rtol=1e-10, atol=1e-9)
