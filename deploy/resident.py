@@ -30,6 +30,7 @@ from prefect.utilities.engine import propose_state_sync
 
 from deploy.serve import POLL_SECONDS, build_deployments, on_checkpoint
 from deploy.watch import CheckpointWatcher
+from flows.config import load_config
 from flows.pipeline import pipeline
 from tasks.training_processes import start_training_processes, use_training_processes
 
@@ -106,7 +107,7 @@ def serve_resident(config_path: str, store: str, reports_root: str | None, inter
     watcher = watcher_for(watch, store)  # a missing directory fails before anything is registered
     flows = register(config_path, store, reports_root, interval, cron)
     landed_deployment = next(i for i, fn in flows.items() if fn is on_checkpoint)
-    use_training_processes()
+    use_training_processes(method=load_config(config_path).successor.method)
     start_training_processes()  # warm before the first landing: its ψ would wait for the workers' imports
     logger.info("resident evaluator serving %d deployments; polling every %.1f s%s", len(flows), poll_seconds,
                 f"; watching {watch}" if watcher else "")

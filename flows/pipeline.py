@@ -44,7 +44,8 @@ from tasks.features import STATE_VIEW, encode_view, prepare_features
 from tasks.policy import act, aggregate, record_outcomes, register_policies, train_fqe, train_psi
 from tasks.records import ActionsRef, DatasetRef, FeaturesRef, PolicyBranch, PolicyFile
 from tasks.report import report
-from tasks.training_processes import start_training_processes, use_training_processes
+from tasks.training_processes import (one_blas_thread_while_training_in_threads, start_training_processes,
+                                     use_training_processes)
 
 
 @dataclass(frozen=True)
@@ -425,7 +426,8 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
                 dask_workers) -> dict:
     catalog = Catalog(store)
     catalog.mark_interrupted_runs()  # we hold the lock: any 'running' run was killed
-    use_training_processes(0 if dask_address or dask_workers else None)  # Dask's workers are processes already
+    # Dask's workers are processes already
+    use_training_processes(0 if dask_address or dask_workers else None, config.successor.method)
     if extra_checkpoints:  # an add trains the new branches: the workers boot while the first stages run
         start_training_processes(wait=False)
     registered = catalog.checkpoints()
@@ -460,7 +462,7 @@ def _run_locked(config, config_path, store, reports_root, run_id, refresh, extra
         failures.update(encoder_failures)
         ledger.merge(states)
         runner = training_task_runner(dask_address, dask_workers)
-        with clock("training"):
+        with clock("training"), one_blas_thread_while_training_in_threads():
             trained, states = training_stage.with_options(task_runner=runner)(
                 store, config, dataset, policies, actions, features, refresh)
         ledger.merge(states)

@@ -237,14 +237,15 @@ def add(
     checkpoints = list(checkpoints or [])
     if not checkpoints and returns is None:
         raise typer.BadParameter("give checkpoint files, or --returns returns.csv", param_hint="CHECKPOINTS")
-    if checkpoints:  # their branches train: the workers' imports (≈ 4 s) run on the other core beside ours
+    config_path, store = checked_config(config), checked_store(store)
+    if checkpoints:  # their branches train: a network ψ's workers import (≈ 4 s) on the other core beside ours
+        from flows.config import load_config
         from tasks.training_processes import start_training_processes, use_training_processes
 
-        use_training_processes()
+        use_training_processes(method=load_config(config_path).successor.method)  # the closed form: none
         start_training_processes(wait=False)
     from storage.catalog import Catalog
 
-    config_path, store = checked_config(config), checked_store(store)
     declared = {}
     if returns is not None:
         from storage.returns_csv import read_returns_csv

@@ -15,6 +15,7 @@ answer's cross-validation folds).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import select
@@ -34,11 +35,14 @@ _LOCK = threading.Lock()
 _state = {"workers": 0, "pool": None}
 
 
-def configured_workers() -> int:
-    """$PI2VEC_TRAINING_PROCESSES (default: the cores; 0 trains in the calling thread)."""
+def configured_workers(method: str = "td") -> int:
+    """$PI2VEC_TRAINING_PROCESSES (0 trains in the calling thread); by default one per core for a network ψ
+    (``method`` "td": its steps hold the GIL) and none for the closed-form one ("lstd": BLAS, which two
+    threads run on two cores, and no forkserver and workers holding memory: bench/team_add.py)."""
     value = os.environ.get("PI2VEC_TRAINING_PROCESSES")
     try:
-        count = int(value) if value not in (None, "") else (os.cpu_count() or 1)
+        default = (os.cpu_count() or 1) if method == "td" else 0
+        count = int(value) if value not in (None, "") else default
     except ValueError:
         raise ValueError(f"PI2VEC_TRAINING_PROCESSES={value!r}: give a number of processes (0: train in "
                          "threads)") from None
@@ -47,11 +51,11 @@ def configured_workers() -> int:
     return count
 
 
-def use_training_processes(workers: int | None = None) -> None:
-    """Train in ``workers`` processes from now on (None: ``configured_workers()``; 0: in threads).
+def use_training_processes(workers: int | None = None, method: str = "td") -> None:
+    """Train in ``workers`` processes from now on (None: ``configured_workers(method)``; 0: in threads).
     Called by the flow that runs the trainings in threads; elsewhere (a Dask worker, a task called
     directly) trainings run in the calling thread."""
-    workers = configured_workers() if workers is None else workers
+    workers = configured_workers(method) if workers is None else workers
     with _LOCK:
         if workers == _state["workers"]:
             return
@@ -98,6 +102,22 @@ def run_training(fn, *args, **kwargs):
                            "size or set PI2VEC_TRAINING_PROCESSES=0 to train in threads") from None
     finally:
         _discard(alone)
+
+
+@contextlib.contextmanager
+def one_blas_thread_while_training_in_threads():
+    """BLAS at one thread while trainings run in this process's threads (no workers), as in a worker: two
+    trainings with an OpenBLAS pool per core each oversubscribe the cores (six LSTD fits on 17k rows in two
+    threads: 4.78 s, with one BLAS thread 2.93 s). Enter it in the thread that runs the training stage:
+    OpenBLAS ignored a limit set from another thread once torch had trained in this process."""
+    if _state["workers"]:
+        yield
+        return
+    limits = threadpoolctl.threadpool_limits(1, user_api="blas")
+    try:
+        yield
+    finally:
+        limits.restore_original_limits()
 
 
 def map_in_workers(fn, items) -> list:

@@ -182,8 +182,10 @@ def test_the_process_count_comes_from_the_environment_and_a_bad_value_is_named(m
     assert configured_workers() == 0
     monkeypatch.setenv("PI2VEC_TRAINING_PROCESSES", "3")
     assert configured_workers() == 3
+    assert configured_workers("lstd") == 3  # the user's count wins for the closed form too
     monkeypatch.delenv("PI2VEC_TRAINING_PROCESSES")
     assert configured_workers() == (os.cpu_count() or 1)
+    assert configured_workers("lstd") == 0  # the closed-form ψ trains in threads by default
     for bad in ("two", "-1"):
         monkeypatch.setenv("PI2VEC_TRAINING_PROCESSES", bad)
         with pytest.raises(ValueError, match="PI2VEC_TRAINING_PROCESSES"):
@@ -198,3 +200,30 @@ def _alive(pid: int) -> bool:
             return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_a_training_stage_in_threads_runs_blas_at_one_thread_and_gives_it_back():
+    import threadpoolctl
+
+    from tasks.training_processes import one_blas_thread_while_training_in_threads
+
+    def blas_threads() -> set[int]:
+        return {pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"}
+
+    before = blas_threads()
+    use_training_processes(0)
+    transitions, actions, config = small_problem(steps=20)
+    run_training(train_successor_features, transitions, actions, config)  # torch has trained here first
+    with one_blas_thread_while_training_in_threads():
+        seen = []
+        worker = threading.Thread(target=lambda: seen.append(blas_threads()))  # as the stage's task threads
+        worker.start()
+        worker.join(10)
+        assert seen == [{1}]
+    assert blas_threads() == before
+    use_training_processes(2)  # workers (not started yet): their own limit, nothing changed here
+    try:
+        with one_blas_thread_while_training_in_threads():
+            assert blas_threads() == before
+    finally:
+        use_training_processes(0)
