@@ -163,7 +163,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=RESOLUTION,
                         help="the random encoder's input side (its default, 224, upsamples the 64 px frames 12x in pixels)")
     parser.add_argument("--sample", type=float, default=0.5, help="seconds between memory samples")
-    parser.add_argument("--max-steps", type=int, help="ψ/FQE steps (default: the product's); a few make a quick "
+    parser.add_argument("--max-steps", type=int, help="the network ψ (preset fast) with this many ψ/FQE steps (default: the "
+                                                      "product's closed-form ψ); a few make a quick "
                                                       "probe of the stages before training")
     args = parser.parse_args()
     logs, checkpoints = args.work / f"logs-{args.episodes}x{args.horizon}", args.work / "checkpoints"
@@ -182,7 +183,7 @@ def main() -> None:
     config = args.work / "team.toml"
     config.write_text('[dataset]\nimported = "team"\n\n[[encoders]]\nname = "state"\n\n'
                       f'[[encoders]]\nname = "random"\nmodel = "resnet18"\nimage_size = {args.image_size}\n'
-                      + (f"\n[successor]\nmax_steps = {args.max_steps}\n" if args.max_steps else ""))
+                      + (f"\n[successor]\npreset = \"fast\"\nmax_steps = {args.max_steps}\n" if args.max_steps else ""))
     store = args.work / "store"
     shutil.rmtree(store, ignore_errors=True)
     pi2vec = str(REPO / ".venv" / "bin" / "pi2vec")

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from flows.presets import DEFAULT_SUCCESSOR_PRESET
 from pi2vec_domains.registry import DatasetConfig
 from pi2vec_core.action_error import demonstration_mark
 from pi2vec_core.encoders import VARIANTS, EncoderConfig
@@ -290,7 +291,7 @@ def parse_config(values: dict) -> PipelineConfig:
             raise ValueError(f"encoders[{i}] needs a name, e.g. name = \"random\"")
         encoders.append(_build(EncoderConfig, entry, f"encoders[{i}]"))
     successor_values = dict(values.get("successor", {}))
-    preset = successor_values.pop("preset", "lstd")
+    preset = successor_values.pop("preset", DEFAULT_SUCCESSOR_PRESET)
     presets = {"fast": SFConfig.fast, "paper": SFConfig.paper, "lstd": SFConfig.lstd}
     if preset not in presets:
         raise ValueError(f"successor.preset={preset!r}: choose one of {sorted(presets)}")

@@ -145,6 +145,21 @@ ReportsOption = typer.Option(None, "--reports", help="where <run>/ report folder
 TimingsOption = typer.Option(False, "--timings", help="print the wall seconds of each phase of this run")
 
 
+def successor_method(path: Path) -> str:
+    """The ψ method a config asks for, read from its TOML alone (before the imports that parsing it
+    needs): its [successor] method, else its preset's. A file that does not read gives "lstd" (no
+    workers): the run then reports what is wrong with it."""
+    import tomllib
+
+    from flows.presets import DEFAULT_SUCCESSOR_PRESET, PRESET_METHODS
+
+    try:
+        successor = tomllib.loads(Path(path).read_text()).get("successor", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return "lstd"
+    return successor.get("method") or PRESET_METHODS.get(successor.get("preset", DEFAULT_SUCCESSOR_PRESET), "lstd")
+
+
 def checked_config(path: Path | None) -> Path:
     from flows.config import load_config
 
@@ -237,13 +252,12 @@ def add(
     checkpoints = list(checkpoints or [])
     if not checkpoints and returns is None:
         raise typer.BadParameter("give checkpoint files, or --returns returns.csv", param_hint="CHECKPOINTS")
-    config_path, store = checked_config(config), checked_store(store)
     if checkpoints:  # their branches train: a network ψ's workers import (≈ 4 s) on the other core beside ours
-        from flows.config import load_config
         from tasks.training_processes import start_training_processes, use_training_processes
 
-        use_training_processes(method=load_config(config_path).successor.method)  # the closed form: none
+        use_training_processes(method=successor_method(config or DEFAULT_CONFIG))  # the closed form: none
         start_training_processes(wait=False)
+    config_path, store = checked_config(config), checked_store(store)
     from storage.catalog import Catalog
 
     declared = {}

@@ -93,3 +93,15 @@ def test_the_pipeline_and_the_method_share_one_set_of_evaluation_defaults():
     from pi2vec_core.study import StudyConfig
 
     assert EvaluationConfig().study == StudyConfig()
+
+
+@pytest.mark.parametrize("successor", ["", '[successor]\npreset = "lstd"\n', '[successor]\npreset = "fast"\n',
+                                       '[successor]\npreset = "paper"\n', '[successor]\npreset = "fast"\nmethod = "lstd"\n'])
+def test_the_cli_reads_the_psi_method_from_the_toml_as_the_parsed_config_has_it(tmp_path, successor):
+    from pi2vec_cli.app import successor_method
+
+    path = tmp_path / "config.toml"
+    path.write_text(successor)
+    assert successor_method(path) == load_config(path).successor.method
+    path.write_text("[successor\n")  # unreadable: no workers, the run reports the file
+    assert successor_method(path) == "lstd"

@@ -139,6 +139,32 @@ def test_changed_encoder_config_reruns_only_that_encoder(store, first, tmp_path)
     assert rows_by_name(back) == rows_by_name(first)
 
 
+def test_the_closed_form_psi_trains_in_the_runs_threads_and_gives_blas_back(store, first, tmp_path):
+    import threadpoolctl
+
+    from tasks.training_processes import training_process_ids, use_training_processes
+
+    def blas_threads() -> set[int]:
+        return {pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"}
+
+    config = tmp_path / "tiny-lstd.toml"
+    tiny = TINY.read_text()
+    assert 'preset = "fast"\nhidden_sizes = [16]\nmax_steps = 40\neval_every = 20\n' in tiny
+    config.write_text(tiny.replace('preset = "fast"\nhidden_sizes = [16]\nmax_steps = 40\neval_every = 20\n',
+                                   'preset = "lstd"\nlstd_features = 32\n'))
+    before = blas_threads()
+    try:
+        result = run(store, config=config)
+        assert training_process_ids() == []  # no worker pool: the trainings ran in the run's threads
+        assert blas_threads() == before
+        assert counts(result, "train-psi") == (ZOO * 4, 0) and counts(result, "train-fqe") == (ZOO, 0)
+        assert counts(result, "act")[0] == 0  # the policies' actions do not depend on ψ: cached
+        assert any(name.startswith("π2vec") for name in rows_by_name(result))
+    finally:
+        use_training_processes(0)
+        assert run(store)["task_states"].get("train-psi", {}).get("Completed", 0) == 0  # the catalog as before
+
+
 def rows_by_name(result):
     return {r["representation"]: (r["spearman"], r["oof"]) for r in result["evaluation"]["rows"]}
 
