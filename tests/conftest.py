@@ -85,6 +85,13 @@ def save_checkpoint(path: Path, seed: int) -> str:
     return str(path)
 
 
+def blas_threads() -> set[int]:
+    """The thread counts of the BLAS libraries loaded in this process."""
+    import threadpoolctl
+
+    return {pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"}
+
+
 def flat(output: str) -> str:
     """CLI output without rich's box drawing and line wrapping."""
     return " ".join(output.replace("│", " ").split())

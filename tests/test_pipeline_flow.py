@@ -16,7 +16,7 @@ import pytest
 from flows.pipeline import pipeline
 from pi2vec_core.evaluation import METRICS
 from pi2vec_core.study import ESTIMATE_ORDERS
-from conftest import flat, save_checkpoint
+from conftest import blas_threads, flat, save_checkpoint
 from storage.catalog import Catalog
 from tasks.result_records import checked_record
 from tests.crafted_archives import pickle_payload
@@ -140,12 +140,7 @@ def test_changed_encoder_config_reruns_only_that_encoder(store, first, tmp_path)
 
 
 def test_the_closed_form_psi_trains_in_the_runs_threads_and_gives_blas_back(store, first, tmp_path):
-    import threadpoolctl
-
     from tasks.training_processes import training_process_ids, use_training_processes
-
-    def blas_threads() -> set[int]:
-        return {pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"}
 
     config = tmp_path / "tiny-lstd.toml"
     tiny = TINY.read_text()

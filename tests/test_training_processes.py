@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import blas_threads
 from pi2vec_core.stopping import StopRequested, request_stop, stop_on_interrupt
 from pi2vec_core.study import StudyConfig, gp_answer_cross_validate
 from pi2vec_core.successor import SFConfig, Transitions, train_successor_features
@@ -203,12 +204,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_a_training_stage_in_threads_runs_blas_at_one_thread_and_gives_it_back():
-    import threadpoolctl
-
     from tasks.training_processes import one_blas_thread_while_training_in_threads
-
-    def blas_threads() -> set[int]:
-        return {pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"}
 
     before = blas_threads()
     use_training_processes(0)
