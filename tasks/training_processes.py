@@ -108,7 +108,7 @@ def run_training(fn, *args, **kwargs):
 def one_blas_thread_while_training_in_threads():
     """BLAS at one thread while trainings run in this process's threads (no workers), as in a worker: two
     trainings with an OpenBLAS pool per core each oversubscribe the cores (six LSTD fits on 17k rows in two
-    threads: 4.78 s, with one BLAS thread 2.93 s). Enter it in the thread that runs the training stage:
+    threads: 4.78 s, with one BLAS thread 2.93 s: bench/lstd_threads.py). Enter it in the thread that runs the training stage:
     OpenBLAS ignored a limit set from another thread once torch had trained in this process."""
     if _state["workers"]:
         yield
